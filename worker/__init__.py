@@ -1,0 +1,1 @@
+"""demcal worker: processes that claim simulation jobs from the SQLite queue and run them."""
