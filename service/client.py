@@ -1,0 +1,297 @@
+"""Python client of the demcal API (httpx): typed methods for every resource.
+
+    from service.client import Client
+    with Client("http://127.0.0.1:8000") as c:
+        sim = c.create_simulation(parameter_set="study-calibrated", replicates=3)
+        sim = c.wait_simulation(sim.id)            # tqdm bar while it runs
+        results = c.simulation_results(sim.id)     # list[engine.result.StackingResult]
+        rows = c.simulation_rows(sim.id)           # pandas.DataFrame(rows)
+
+Responses are parsed into the service's pydantic schemas; engine results into
+:class:`engine.result.StackingResult`. HTTP errors raise :class:`ApiError` with the server's
+detail (for a 422: the field and its allowed range).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import uuid
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any, TypeVar
+
+import httpx
+from pydantic import BaseModel
+
+from engine.result import StackingResult
+from service import schemas as s
+
+M = TypeVar("M", bound=BaseModel)
+
+DEFAULT_URL = "http://127.0.0.1:8000"
+FINISHED = {"succeeded", "failed", "cancelled"}
+
+
+class ApiError(RuntimeError):
+    """A non-2xx answer; ``status_code`` and the decoded ``detail``."""
+
+    def __init__(self, status_code: int, detail: Any):
+        self.status_code, self.detail = status_code, detail
+        super().__init__(f"HTTP {status_code}: {_describe(detail)}")
+
+
+def _describe(detail: Any) -> str:
+    if isinstance(detail, list):
+        parts = []
+        for item in detail:
+            if isinstance(item, dict):
+                loc = ".".join(str(x) for x in item.get("loc", []) if x != "body")
+                allowed = item.get("allowed")
+                rng = f" (allowed {allowed['low']:g}..{allowed['high']:g})" if allowed else ""
+                parts.append(f"{loc}: {item.get('msg')}{rng}")
+            else:
+                parts.append(str(item))
+        return "; ".join(parts)
+    return str(detail)
+
+
+class Client:
+    """A demcal server at ``url`` (default ``DEMCAL_URL`` or http://127.0.0.1:8000)."""
+
+    def __init__(self, url: str | None = None, token: str | None = None, timeout: float = 60.0,
+                 transport: httpx.BaseTransport | None = None):
+        self.url = (url or os.environ.get("DEMCAL_URL") or DEFAULT_URL).rstrip("/")
+        token = token if token is not None else os.environ.get("DEMCAL_API_TOKEN")
+        headers = {"Authorization": f"Bearer {token}"} if token else {}
+        self._http = httpx.Client(base_url=self.url + "/v1", headers=headers, timeout=timeout,
+                                  transport=transport)
+
+    # -- plumbing --------------------------------------------------------------------------
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._http.close()
+
+    def request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
+        """Send a request; raise :class:`ApiError` on a non-2xx answer."""
+        r = self._http.request(method, path, **kwargs)
+        if r.status_code >= 400:
+            try:
+                detail = r.json().get("detail", r.text)
+            except ValueError:
+                detail = r.text
+            raise ApiError(r.status_code, detail)
+        return r
+
+    def _get(self, path: str, model: type[M], **params: Any) -> M:
+        clean = {k: v for k, v in params.items() if v is not None}
+        return model.model_validate(self.request("GET", path, params=clean).json())
+
+    def _post(self, path: str, model: type[M], body: Any = None,
+              idempotency_key: str | None = None) -> M:
+        headers = {"Idempotency-Key": idempotency_key} if idempotency_key else {}
+        r = self.request("POST", path, json=body if body is not None else {}, headers=headers)
+        return model.model_validate(r.json())
+
+    def _bytes(self, path: str, **params: Any) -> bytes:
+        clean = {k: v for k, v in params.items() if v is not None}
+        return self.request("GET", path, params=clean).content
+
+    # -- system ----------------------------------------------------------------------------
+    def health(self) -> s.HealthPublic:
+        return self._get("/health", s.HealthPublic)
+
+    def queue(self) -> s.QueuePublic:
+        return self._get("/queue", s.QueuePublic)
+
+    def workers(self, include_stopped: bool = False) -> s.WorkersPublic:
+        return self._get("/workers", s.WorkersPublic, include_stopped=include_stopped)
+
+    def throughput(self, window_s: float = 3600.0) -> s.ThroughputPublic:
+        return self._get("/throughput", s.ThroughputPublic, window_s=window_s)
+
+    def wait_until_up(self, timeout: float = 30.0) -> s.HealthPublic:
+        """Poll ``/health`` until the server answers."""
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                return self.health()
+            except (httpx.TransportError, ApiError):
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.1)
+
+    # -- parameter sets --------------------------------------------------------------------
+    def parameter_specs(self) -> s.ParameterSpecsPublic:
+        return self._get("/parameter-specs", s.ParameterSpecsPublic)
+
+    def list_parameter_sets(self, name: str | None = None,
+                            latest: bool = False) -> s.ParameterSetsPublic:
+        return self._get("/parameter-sets", s.ParameterSetsPublic, name=name, latest=latest)
+
+    def get_parameter_set(self, ref: str) -> s.ParameterSetPublic:
+        """``ref``: 'name' (newest version) or 'name@version'."""
+        return self._get(f"/parameter-sets/{ref}", s.ParameterSetPublic)
+
+    def create_parameter_set(self, name: str, values: Mapping[str, float], description: str = "",
+                             base: str | None = None) -> s.ParameterSetPublic:
+        body = s.ParameterSetCreate(name=name, values=dict(values), description=description,
+                                    base=base)
+        return self._post("/parameter-sets", s.ParameterSetPublic, body.model_dump())
+
+    # -- simulations -----------------------------------------------------------------------
+    def create_simulation(self, parameter_set: str | None = "study-calibrated",
+                          parameters: Mapping[str, float] | None = None, preset: str = "quick",
+                          replicates: int = 1, seed: int = 0, force: bool = False,
+                          model: Mapping[str, Any] | None = None,
+                          overrides: Mapping[str, Any] | None = None,
+                          idempotency_key: str | None = None) -> s.SimulationPublic:
+        body = {"parameter_set": parameter_set, "parameters": dict(parameters or {}),
+                "preset": preset, "replicates": replicates, "seed": seed, "force": force,
+                "model": dict(model) if model else None,
+                "overrides": dict(overrides) if overrides else None}
+        return self._post("/simulations", s.SimulationPublic, body, idempotency_key)
+
+    def list_simulations(self, skip: int = 0, limit: int = 100) -> s.SimulationsPublic:
+        return self._get("/simulations", s.SimulationsPublic, skip=skip, limit=limit)
+
+    def get_simulation(self, simulation_id: int) -> s.SimulationPublic:
+        return self._get(f"/simulations/{simulation_id}", s.SimulationPublic)
+
+    def cancel_simulation(self, simulation_id: int) -> s.SimulationPublic:
+        return self._post(f"/simulations/{simulation_id}/cancel", s.SimulationPublic)
+
+    def simulation_result_records(self, simulation_id: int) -> s.ResultsPublic:
+        return self._get(f"/simulations/{simulation_id}/results", s.ResultsPublic)
+
+    def simulation_results(self, simulation_id: int) -> list[StackingResult]:
+        """The engine's result records of the finished replicates."""
+        return [StackingResult.model_validate(r.payload)
+                for r in self.simulation_result_records(simulation_id).data]
+
+    def simulation_png(self, simulation_id: int, replicate: int = 0) -> bytes:
+        return self._bytes(f"/simulations/{simulation_id}/pile.png", replicate=replicate)
+
+    def simulation_rows(self, simulation_id: int) -> list[dict[str, Any]]:
+        """One flat row per finished replicate (parameters, seed, angles), DataFrame-ready."""
+        sim = self.get_simulation(simulation_id)
+        return [result_row(r, simulation_id=sim.id)
+                for r in self.simulation_results(simulation_id)]
+
+    def wait_simulation(self, simulation_id: int, progress: bool = True,
+                        timeout: float | None = None, poll: float = 1.0) -> s.SimulationPublic:
+        """Block until every replicate finished; a tqdm bar shows the runs' progress."""
+        return self._wait(lambda: self.get_simulation(simulation_id),
+                          lambda sim: sim.jobs, f"simulation {simulation_id}", progress,
+                          timeout, poll)
+
+    # -- jobs ------------------------------------------------------------------------------
+    def list_jobs(self, status: str | None = None, skip: int = 0,
+                  limit: int = 100) -> s.JobsPublic:
+        return self._get("/jobs", s.JobsPublic, status=status, skip=skip, limit=limit)
+
+    def get_job(self, job_id: int) -> s.JobPublic:
+        return self._get(f"/jobs/{job_id}", s.JobPublic)
+
+    def job_events(self, job_id: int) -> s.JobEventsPublic:
+        return self._get(f"/jobs/{job_id}/events", s.JobEventsPublic)
+
+    def job_result(self, job_id: int) -> s.ResultPublic:
+        return self._get(f"/jobs/{job_id}/result", s.ResultPublic)
+
+    def job_png(self, job_id: int) -> bytes:
+        return self._bytes(f"/jobs/{job_id}/pile.png")
+
+    def cancel_job(self, job_id: int) -> s.JobPublic:
+        return self._post(f"/jobs/{job_id}/cancel", s.JobPublic)
+
+    def create_probe(self, duration_s: float = 0.0, fail_attempts: int = 0, label: str = "",
+                     max_attempts: int | None = None) -> s.JobPublic:
+        """Queue a probe job (no physics): checks that workers claim and finish jobs."""
+        body = s.ProbeCreate(duration_s=duration_s, fail_attempts=fail_attempts, label=label,
+                             max_attempts=max_attempts)
+        return self._post("/queue/probes", s.JobPublic, body.model_dump())
+
+    def wait_jobs(self, job_ids: Iterable[int], progress: bool = True,
+                  timeout: float | None = None, poll: float = 0.5) -> list[s.JobPublic]:
+        ids = list(job_ids)
+        out = self._wait(lambda: [self.get_job(i) for i in ids], lambda jobs: jobs,
+                         f"{len(ids)} job(s)", progress, timeout, poll)
+        return list(out)
+
+    # -- waiting ---------------------------------------------------------------------------
+    def _wait(self, fetch: Callable[[], Any], jobs_of: Callable[[Any], list[s.JobPublic]],
+              label: str, progress: bool, timeout: float | None, poll: float,
+              done: Callable[[Any], bool] | None = None) -> Any:
+        from tqdm.auto import tqdm
+
+        deadline = None if timeout is None else time.monotonic() + timeout
+        bar = None
+        try:
+            while True:
+                obj = fetch()
+                jobs = jobs_of(obj)
+                if progress:
+                    if bar is None:
+                        bar = tqdm(total=max(len(jobs), 1), desc=label, unit="run",
+                                   bar_format="{l_bar}{bar}| {n:.1f}/{total} [{elapsed}<"
+                                              "{remaining}]{postfix}")
+                    bar.total = max(len(jobs), 1)
+                    bar.n = round(job_progress(jobs), 2)
+                    bar.set_postfix_str(progress_text(jobs), refresh=False)
+                    bar.refresh()
+                finished = done(obj) if done else all(j.status in FINISHED for j in jobs)
+                if finished:
+                    return obj
+                if deadline is not None and time.monotonic() > deadline:
+                    raise TimeoutError(f"{label} not finished after {timeout} s")
+                time.sleep(poll)
+        finally:
+            if bar is not None:
+                bar.close()
+
+    @staticmethod
+    def new_idempotency_key() -> str:
+        return uuid.uuid4().hex
+
+
+def job_progress(jobs: list[s.JobPublic]) -> float:
+    """Finished jobs plus the fractions of the running ones."""
+    total = 0.0
+    for j in jobs:
+        if j.status in FINISHED:
+            total += 1.0
+        elif j.status == "running" and j.progress is not None:
+            total += max(0.0, min(1.0, j.progress.fraction))
+    return total
+
+
+def progress_text(jobs: list[s.JobPublic]) -> str:
+    """'2 running, 3 queued | fill 0.41/1.20 s' style status for a bar's postfix."""
+    counts: dict[str, int] = {}
+    for j in jobs:
+        counts[j.status] = counts.get(j.status, 0) + 1
+    text = ", ".join(f"{n} {k}" for k, n in sorted(counts.items()))
+    running = [j for j in jobs if j.status == "running" and j.progress is not None]
+    if running:
+        p = running[0].progress
+        assert p is not None
+        text += f" | {p.stage} {p.sim_time_s:.2f}/{p.sim_time_estimate_s:.2f} s"
+    return text
+
+
+def result_row(result: StackingResult, **extra: Any) -> dict[str, Any]:
+    """A flat, DataFrame-ready row of one stacking-angle result."""
+    row: dict[str, Any] = {**extra, "seed": result.seed, "preset": result.preset,
+                           "angle_deg": result.angle_deg, "angle_sd_deg": result.angle_sd_deg,
+                           "silhouette_deg": result.silhouette.mean_deg,
+                           "height_ratio_angle_deg": result.height_ratio_angle_deg,
+                           "pile_height_mm": result.pile_height_mm,
+                           "n_in_pile": result.n_in_pile, "n_generated": result.n_generated,
+                           "wall_s": result.wall_s, "engine_version": result.engine_version}
+    row.update(result.parameters)
+    return row

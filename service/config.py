@@ -1,0 +1,91 @@
+"""One ``Settings`` object for the service, the worker pool and the CLI.
+
+Every field can be set from the environment as ``DEMCAL_<FIELD>`` (e.g. ``DEMCAL_DB_PATH``,
+``DEMCAL_WORKERS``, ``DEMCAL_API_TOKEN``, ``DEMCAL_LEASE_SECONDS``); command-line flags override
+the environment by passing keyword arguments to :func:`get_settings`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from pydantic import Field, SecretStr, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Runtime settings of demcal's service and workers."""
+
+    model_config = SettingsConfigDict(env_prefix="DEMCAL_", extra="ignore")
+
+    host: str = Field("127.0.0.1", description="interface uvicorn listens on (localhost only)")
+    port: int = Field(8000, ge=0, le=65535, description="TCP port of the HTTP API")
+    db_path: Path = Field(Path("demcal.sqlite"), description="SQLite database file")
+    data_dir: Path | None = Field(
+        None, description="folder for result files (PNG, JSON); default: next to the database"
+    )
+    workers: int = Field(2, ge=0, le=64, description="local worker processes started by serve")
+    api_token: SecretStr | None = Field(
+        None, description="when set, write endpoints need 'Authorization: Bearer <token>'"
+    )
+    lease_seconds: float = Field(
+        60.0, gt=0, description="a claimed job belongs to its worker this long past its last beat"
+    )
+    heartbeat_seconds: float | None = Field(
+        None, gt=0, description="how often a worker renews its lease; default lease/3"
+    )
+    poll_seconds: float = Field(0.5, gt=0, description="how often an idle worker looks for work")
+    max_attempts: int = Field(3, ge=1, le=20, description="tries of a job before it fails")
+    progress_seconds: float = Field(
+        1.0, ge=0, description="least interval between stored progress updates of a job"
+    )
+    busy_timeout_ms: int = Field(30000, ge=0, description="SQLite busy timeout")
+    warm_up: bool = Field(True, description="workers compile/load the numba kernels at start")
+    log_level: str = Field("info", description="uvicorn and worker log level")
+
+    @model_validator(mode="after")
+    def _defaults(self) -> Settings:
+        if self.heartbeat_seconds is None:
+            self.heartbeat_seconds = max(self.lease_seconds / 3.0, 0.1)
+        return self
+
+    @property
+    def heartbeat_interval(self) -> float:
+        """Seconds between a worker's lease renewals."""
+        assert self.heartbeat_seconds is not None
+        return self.heartbeat_seconds
+
+    @property
+    def files_dir(self) -> Path:
+        """Where result files are kept (``data_dir`` or ``<db stem>-files`` beside the DB)."""
+        if self.data_dir is not None:
+            return self.data_dir
+        return self.db_path.parent / f"{self.db_path.stem}-files"
+
+    @property
+    def token(self) -> str | None:
+        """The bearer token in clear, or None when auth is off."""
+        if self.api_token is None:
+            return None
+        value = self.api_token.get_secret_value()
+        return value or None
+
+    def to_env(self) -> dict[str, str]:
+        """The settings as ``DEMCAL_*`` variables, to hand to child processes."""
+        env: dict[str, str] = {}
+        for name, value in self.model_dump().items():
+            if value is None:
+                continue
+            if isinstance(value, SecretStr):
+                value = value.get_secret_value()
+            env[f"DEMCAL_{name.upper()}"] = str(value).lower() if isinstance(value, bool) else str(
+                value
+            )
+        return env
+
+
+def get_settings(**overrides: Any) -> Settings:
+    """Settings from the environment, with non-None keyword overrides (command-line flags)."""
+    given = {k: v for k, v in overrides.items() if v is not None}
+    return Settings(**given)

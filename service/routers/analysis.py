@@ -1,0 +1,5 @@
+"""analysis (being written)."""
+
+from fastapi import APIRouter
+
+router = APIRouter(tags=["analysis"])

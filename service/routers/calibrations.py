@@ -1,0 +1,5 @@
+"""calibrations (being written)."""
+
+from fastapi import APIRouter
+
+router = APIRouter(tags=["calibrations"])

@@ -1,0 +1,116 @@
+"""Simulations: one parameter set on a preset, n replicates; status, progress, results, PNG."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Header, Response, status
+from fastapi.responses import FileResponse
+from sqlalchemy import func, select
+
+from service import queue
+from service.deps import DB, Auth, CurrentSettings, ReadSession
+from service.errors import NotFound
+from service.models import Job, Simulation
+from service.parameters import resolve
+from service.schemas import ResultsPublic, SimulationCreate, SimulationPublic, SimulationsPublic
+from service.submit import resolve_model, submit_stacking
+from service.views import check_replay, result_public, results_of, simulation_public
+
+router = APIRouter(tags=["simulations"])
+
+IdempotencyKey = Annotated[str | None, Header(alias="Idempotency-Key", max_length=200)]
+
+
+@router.post("/simulations", response_model=SimulationPublic,
+             status_code=status.HTTP_201_CREATED, dependencies=Auth,
+             responses={200: {"description": "replay of an earlier request (same key)"}})
+def create_simulation(body: SimulationCreate, db: DB, settings: CurrentSettings,
+                      response: Response,
+                      idempotency_key: IdempotencyKey = None) -> SimulationPublic:
+    """Queue ``replicates`` runs (seeds seed, seed+1, ...); identical stored runs are reused
+    unless ``force``. With an ``Idempotency-Key`` header a repeated request returns the first
+    one's simulation (200) instead of queueing again."""
+    body_hash = queue.request_hash(body.model_dump(mode="json"))
+    resolve_model(body.model)  # 422 before anything is written
+    with db.write_session() as session:
+        if idempotency_key is not None:
+            earlier = session.scalar(select(Simulation)
+                                     .where(Simulation.idempotency_key == idempotency_key))
+            if check_replay(earlier, body_hash):
+                assert earlier is not None
+                response.status_code = status.HTTP_200_OK
+                return simulation_public(session, earlier)
+        label, values = resolve(session, body.parameter_set, body.parameters)
+        sim = Simulation(parameter_set=label, parameters=values, preset=body.preset,
+                         replicates=body.replicates, seed=body.seed, force=body.force,
+                         idempotency_key=idempotency_key, request_hash=body_hash)
+        session.add(sim)
+        session.flush()
+        for i in range(body.replicates):
+            submit_stacking(session, settings, values, body.preset, body.seed + i,
+                            force=body.force, model=body.model, overrides=body.overrides,
+                            simulation_id=sim.id)
+        return simulation_public(session, sim)
+
+
+@router.get("/simulations", response_model=SimulationsPublic)
+def list_simulations(session: ReadSession, skip: int = 0, limit: int = 100) -> SimulationsPublic:
+    """Simulations, newest first."""
+    total = session.scalar(select(func.count()).select_from(Simulation)) or 0
+    rows = session.scalars(select(Simulation).order_by(Simulation.id.desc())
+                           .offset(skip).limit(min(limit, 1000))).all()
+    return SimulationsPublic(data=[simulation_public(session, s) for s in rows], count=total)
+
+
+def _get(session: ReadSession, simulation_id: int) -> Simulation:
+    sim = session.get(Simulation, simulation_id)
+    if sim is None:
+        raise NotFound("simulation", simulation_id)
+    return sim
+
+
+@router.get("/simulations/{simulation_id}", response_model=SimulationPublic)
+def get_simulation(simulation_id: int, session: ReadSession) -> SimulationPublic:
+    """Status of every replicate (with its progress) and the summary of finished ones."""
+    return simulation_public(session, _get(session, simulation_id))
+
+
+@router.get("/simulations/{simulation_id}/results", response_model=ResultsPublic)
+def get_simulation_results(simulation_id: int, session: ReadSession) -> ResultsPublic:
+    """The engine's result record of each finished replicate, in seed order."""
+    _get(session, simulation_id)
+    jobs = list(session.scalars(select(Job).where(Job.simulation_id == simulation_id)
+                                .order_by(Job.id)))
+    results = results_of(session, jobs)
+    data = [result_public(results[j.id]) for j in jobs if j.id in results]
+    return ResultsPublic(data=data, count=len(data))
+
+
+@router.get("/simulations/{simulation_id}/pile.png", response_class=FileResponse,
+            responses={200: {"content": {"image/png": {}}}})
+def get_simulation_png(simulation_id: int, session: ReadSession,
+                       replicate: int = 0) -> FileResponse:
+    """Side view of the pile (with the fitted flank lines) of one finished replicate."""
+    _get(session, simulation_id)
+    jobs = list(session.scalars(select(Job).where(Job.simulation_id == simulation_id)
+                                .order_by(Job.id)))
+    if not 0 <= replicate < len(jobs):
+        raise NotFound("replicate", replicate)
+    result = results_of(session, jobs).get(jobs[replicate].id)
+    if result is None:
+        raise NotFound("result of replicate", replicate)
+    from service.routers.jobs import png_of
+
+    return png_of(result)
+
+
+@router.post("/simulations/{simulation_id}/cancel", response_model=SimulationPublic,
+             dependencies=Auth)
+def cancel_simulation(simulation_id: int, db: DB) -> SimulationPublic:
+    """Cancel the replicates not yet finished (running ones stop at their next report)."""
+    with db.write_session() as session:
+        sim = _get(session, simulation_id)
+        ids = list(session.scalars(select(Job.id).where(Job.simulation_id == simulation_id)))
+        queue.cancel(session, ids)
+        return simulation_public(session, sim)

@@ -1,0 +1,5 @@
+"""studies (being written)."""
+
+from fastapi import APIRouter
+
+router = APIRouter(tags=["studies"])

@@ -1,0 +1,58 @@
+"""Building job payloads for simulations and putting them on the queue."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from sqlalchemy.orm import Session
+
+from engine import ENGINE_VERSION
+from engine.params import ParameterError
+from service import queue
+from service.config import Settings
+from service.errors import InvalidInput
+from service.models import Job, JobKind
+
+
+def resolve_model(model: Mapping[str, Any] | None) -> dict[str, Any] | None:
+    """The full contact-model spec for a (partial) mapping of sub-model names; 422 when bad.
+
+    None stays None: the engine's default spec, recorded in each result's ``model_spec``.
+    """
+    if not model:
+        return None
+    try:
+        from engine.dem.materials import ModelSpec
+    except ImportError:  # engine not installed yet: the worker validates instead
+        return dict(model)
+    try:
+        return dict(ModelSpec.from_mapping(model).to_dict())
+    except ParameterError as exc:
+        raise InvalidInput(exc.field, exc.message, loc=tuple(exc.field.split(".", 1))) from None
+
+
+def stacking_payload(parameters: Mapping[str, float], preset: str, seed: int,
+                     model: Mapping[str, Any] | None = None,
+                     overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Everything a stacking-angle job needs; its hash is the result-reuse key."""
+    return {
+        "parameters": {k: float(v) for k, v in sorted(parameters.items())},
+        "preset": preset,
+        "seed": int(seed),
+        "engine_version": ENGINE_VERSION,
+        "model": resolve_model(model),
+        "overrides": dict(overrides) if overrides else None,
+    }
+
+
+def submit_stacking(session: Session, settings: Settings, parameters: Mapping[str, float],
+                    preset: str, seed: int, *, force: bool = False,
+                    model: Mapping[str, Any] | None = None,
+                    overrides: Mapping[str, Any] | None = None,
+                    simulation_id: int | None = None, priority: int = 0) -> Job:
+    """Queue one stacking-angle run (or reuse its stored result) in the caller's transaction."""
+    payload = stacking_payload(parameters, preset, seed, model, overrides)
+    return queue.submit(session, JobKind.stacking_angle, payload, force=force,
+                        max_attempts=settings.max_attempts, simulation_id=simulation_id,
+                        priority=priority)

@@ -1,0 +1,87 @@
+"""Turning rows into public records (shared by the routers)."""
+
+from __future__ import annotations
+
+import statistics
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from service.errors import Conflict
+from service.models import Job, Result, Simulation
+from service.schemas import JobPublic, ResultPublic, SimulationPublic, SimulationSummary
+
+
+def job_public(job: Job) -> JobPublic:
+    out = JobPublic.model_validate(job)
+    seed = (job.payload or {}).get("seed")
+    out.seed = int(seed) if seed is not None else None
+    return out
+
+
+def aggregate_status(statuses: Iterable[str]) -> str:
+    """One status for a group of jobs: running/queued while any is unfinished, then failed if
+    any failed, cancelled if any was cancelled, else succeeded."""
+    s = set(statuses)
+    if not s:
+        return "succeeded"
+    if "running" in s:
+        return "running"
+    if "queued" in s:
+        return "queued"
+    if "failed" in s:
+        return "failed"
+    if "cancelled" in s:
+        return "cancelled"
+    return "succeeded"
+
+
+def result_files(result: Result) -> list[str]:
+    if not result.files_dir:
+        return []
+    d = Path(result.files_dir)
+    return sorted(p.name for p in d.iterdir() if p.is_file()) if d.is_dir() else []
+
+
+def result_public(result: Result) -> ResultPublic:
+    out = ResultPublic.model_validate(result)
+    out.files = result_files(result)
+    return out
+
+
+def results_of(session: Session, jobs: Sequence[Job]) -> dict[int, Result]:
+    """job id -> its result row (reused results included)."""
+    ids = [j.result_id for j in jobs if j.result_id is not None]
+    rows = {r.id: r for r in session.scalars(select(Result).where(Result.id.in_(ids)))}
+    return {j.id: rows[j.result_id] for j in jobs if j.result_id in rows}
+
+
+def simulation_public(session: Session, sim: Simulation) -> SimulationPublic:
+    jobs = list(session.scalars(select(Job).where(Job.simulation_id == sim.id).order_by(Job.id)))
+    results = results_of(session, jobs)
+    angles = [r.angle_deg for j in jobs if (r := results.get(j.id)) and r.angle_deg is not None]
+    summary = SimulationSummary(
+        n_succeeded=sum(j.status == "succeeded" for j in jobs),
+        n_failed=sum(j.status == "failed" for j in jobs),
+        angles_deg=angles,
+        mean_angle_deg=statistics.fmean(angles) if angles else None,
+        sd_angle_deg=statistics.stdev(angles) if len(angles) > 1 else None,
+    )
+    return SimulationPublic(
+        id=sim.id, parameter_set=sim.parameter_set, parameters=sim.parameters, preset=sim.preset,
+        replicates=sim.replicates, seed=sim.seed, force=sim.force,
+        status=aggregate_status(j.status for j in jobs),  # type: ignore[arg-type]
+        created_at=sim.created_at,  # type: ignore[arg-type]
+        jobs=[job_public(j) for j in jobs], summary=summary,
+    )
+
+
+def check_replay(row: object | None, body_hash: str) -> bool:
+    """True when ``row`` (found by idempotency key) is a replay of this very request."""
+    if row is None:
+        return False
+    if getattr(row, "request_hash", body_hash) != body_hash:
+        raise Conflict("idempotency key already used with a different request body")
+    return True

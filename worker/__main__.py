@@ -1,0 +1,10 @@
+"""``python -m worker``: the same as ``demcal worker`` (used by the local pool)."""
+
+from __future__ import annotations
+
+import sys
+
+from service.commands import worker_main
+
+if __name__ == "__main__":
+    sys.exit(worker_main(sys.argv[1:]))

@@ -1,0 +1,194 @@
+"""The worker process: warm up, then claim jobs from the SQLite queue and run them.
+
+A worker holds one job at a time. A background thread beats every ``heartbeat_interval``: it
+renews the lease of the job in hand and records the worker's own heartbeat (``workers`` table).
+The engine's progress callback stores the latest report at most once per ``progress_seconds``
+(and renews the lease as well, in case a long kernel call starves the heartbeat thread). When
+the lease is found lost (the job was cancelled, or reclaimed after this worker stalled), the
+callback raises :class:`JobAborted` and the run is dropped without writing anything.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import threading
+import time
+import traceback
+import uuid
+from typing import Any
+
+from sqlalchemy import select, update
+
+from service import queue
+from service.config import Settings
+from service.db import Database
+from service.models import WorkerRecord, now
+from worker.tasks import PermanentError, run_job
+
+log = logging.getLogger("demcal.worker")
+
+
+class JobAborted(Exception):
+    """Raised inside a run when its job must stop (lease lost, cancelled, worker stopping)."""
+
+
+class Worker:
+    """One worker process's loop. ``run()`` returns when stopped (signal or ``stop()``)."""
+
+    def __init__(self, settings: Settings, worker_id: str | None = None,
+                 db: Database | None = None):
+        self.settings = settings
+        self.db = db or Database(settings.db_path, settings.busy_timeout_ms)
+        self.id = worker_id or f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+        self.retry = queue.RetryStrategy(max_attempts=settings.max_attempts)
+        self._stop = threading.Event()
+        self._lost = threading.Event()
+        self._job: queue.ClaimedJob | None = None
+        self._job_lock = threading.Lock()
+        self._last_progress = 0.0
+        self._last_renew = 0.0
+        self.succeeded = 0
+        self.failed = 0
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def stop(self, *_: Any) -> None:
+        """Ask the loop to end; a job in hand is released back to the queue."""
+        self._stop.set()
+
+    def install_signal_handlers(self) -> None:
+        signal.signal(signal.SIGTERM, self.stop)
+        signal.signal(signal.SIGINT, self.stop)
+
+    def run(self, max_jobs: int | None = None, exit_when_idle: bool = False) -> int:
+        """Warm up, then work until stopped; returns the number of jobs finished."""
+        self.db.create_all()
+        self._record(state="warming")
+        beat = threading.Thread(target=self._beat_loop, name="heartbeat", daemon=True)
+        beat.start()
+        if self.settings.warm_up:
+            self._warm_up()
+        self._record(state="idle")
+        done = 0
+        try:
+            while not self._stop.is_set():
+                job = queue.claim(self.db, self.id, self.settings.lease_seconds)
+                if job is None:
+                    if exit_when_idle:
+                        break
+                    self._stop.wait(self.settings.poll_seconds)
+                    continue
+                self._run_one(job)
+                done += 1
+                if max_jobs is not None and done >= max_jobs:
+                    break
+        finally:
+            self._stop.set()
+            beat.join(timeout=5)
+            self._record(state="stopped", current_job_id=None)
+            self.db.dispose()
+        return done
+
+    def _warm_up(self) -> None:
+        t0 = time.perf_counter()
+        try:
+            from engine.api import warm_up
+
+            warm_up()
+            log.info("worker %s warmed up in %.1f s", self.id, time.perf_counter() - t0)
+        except Exception:  # a broken engine shows up as failed jobs, with the traceback
+            log.exception("warm-up failed")
+
+    # -- one job ---------------------------------------------------------------------------
+    def _run_one(self, job: queue.ClaimedJob) -> None:
+        with self._job_lock:
+            self._job = job
+            self._lost.clear()
+            self._last_renew = self._last_progress = 0.0
+        self._record(state="busy", current_job_id=job.id)
+        log.info("worker %s: job %d (%s) attempt %d", self.id, job.id, job.kind, job.attempt)
+        try:
+            outcome = run_job(job, self._progress, self.settings.files_dir.resolve())
+        except JobAborted:
+            if self._stop.is_set() and not self._lost.is_set():
+                queue.release(self.db, job)
+            log.info("job %d aborted", job.id)
+        except PermanentError as exc:
+            queue.fail(self.db, job, str(exc), retryable=False, retry=self.retry)
+            self.failed += 1
+        except Exception:
+            status = queue.fail(self.db, job, traceback.format_exc(), retry=self.retry)
+            log.warning("job %d attempt %d failed -> %s", job.id, job.attempt, status)
+            self.failed += 1
+        else:
+            try:
+                queue.complete(self.db, job, outcome.payload, angle_deg=outcome.angle_deg,
+                               files_dir=outcome.files_dir, wall_s=outcome.wall_s)
+                self.succeeded += 1
+            except queue.LeaseLost:
+                log.warning("job %d finished after its lease was lost; result dropped", job.id)
+        finally:
+            with self._job_lock:
+                self._job = None
+            self._record(state="idle", current_job_id=None)
+
+    def _progress(self, report: dict[str, Any]) -> None:
+        """Engine progress callback: throttled store + lease renewal; aborts when told to."""
+        if self._stop.is_set() or self._lost.is_set():
+            raise JobAborted()
+        job = self._job
+        if job is None:
+            return
+        t = time.monotonic()
+        due_progress = t - self._last_progress >= self.settings.progress_seconds
+        due_renew = t - self._last_renew >= self.settings.heartbeat_interval
+        if not (due_progress or due_renew):
+            return
+        report = {**report, "updated_at": now()}
+        if not queue.save_progress(self.db, job, report, self.settings.lease_seconds):
+            self._lost.set()
+            raise JobAborted()
+        self._last_progress = self._last_renew = t
+
+    # -- heartbeat -------------------------------------------------------------------------
+    def _beat_loop(self) -> None:
+        while not self._stop.wait(self.settings.heartbeat_interval):
+            try:
+                with self._job_lock:
+                    job = self._job
+                if job is not None and not queue.heartbeat(self.db, job,
+                                                           self.settings.lease_seconds):
+                    self._lost.set()
+                self._record()
+            except Exception:  # keep beating through a transient lock timeout
+                log.exception("heartbeat failed")
+
+    def _record(self, state: str | None = None, **fields: Any) -> None:
+        """Upsert this worker's row with its heartbeat time and counters."""
+        from engine import ENGINE_VERSION
+
+        values: dict[str, Any] = {"heartbeat_at": now(), "jobs_succeeded": self.succeeded,
+                                  "jobs_failed": self.failed, **fields}
+        if state is not None:
+            values["state"] = state
+        with self.db.write_session() as session:
+            exists = session.scalar(select(WorkerRecord.id).where(WorkerRecord.id == self.id))
+            if exists is None:
+                session.add(WorkerRecord(id=self.id, hostname=socket.gethostname(),
+                                         pid=os.getpid(), engine_version=ENGINE_VERSION,
+                                         started_at=now(), **values))
+            else:
+                session.execute(update(WorkerRecord).where(WorkerRecord.id == self.id)
+                                .values(**values))
+
+
+def main(settings: Settings, max_jobs: int | None = None, exit_when_idle: bool = False) -> int:
+    """Entry point of ``demcal worker`` and of each pool process."""
+    logging.basicConfig(level=settings.log_level.upper(),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    w = Worker(settings)
+    w.install_signal_handlers()
+    w.run(max_jobs=max_jobs, exit_when_idle=exit_when_idle)
+    return 0
