@@ -1,0 +1,421 @@
+"""The simulator's Python face: owns the state arrays, validates input, runs the jitted steps.
+
+    sim = Simulation([nut, steel], {("nut", "nut"): PairProperties(...), ...}, dt=2e-5)
+    sim.add_plane((0, 0, 0), (0, 0, 1), "steel")
+    b = sim.add_body(NUT_TEMPLATE, "nut", position=(0, 0, 0.05))
+    sim.run(1000)
+
+Arrays have a capacity and grow on demand (Python side, between calls); inside ``run`` no
+Python runs between steps. SI units.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from engine.dem import kernels as K
+from engine.dem.materials import Material, ModelSpec, PairProperties, build_pair_tables
+from engine.dem.templates import ClumpTemplate
+from engine.params import ParameterError
+
+BODY_FREE, BODY_FIXED = 1, 2
+
+
+def rayleigh_time_step(radius: float, density: float, shear_modulus: float, poisson: float):
+    """T_R = pi R sqrt(rho/G) / (0.1631 nu + 0.8766), s (EDEM's Rayleigh time step)."""
+    return math.pi * radius * math.sqrt(density / shear_modulus) / (0.1631 * poisson + 0.8766)
+
+
+def hertz_contact_time(m_star: float, r_star: float, e_star: float, v: float) -> float:
+    """Elastic Hertz contact duration t_c = 2.87 (m*^2 / (R* E*^2 v))^(1/5), s."""
+    return 2.87 * (m_star**2 / (r_star * e_star**2 * v)) ** 0.2
+
+
+def check_time_step_fraction(fraction: float) -> float:
+    """The time step as a fraction of the Rayleigh step; refused outside [0.005, 0.5]."""
+    f = float(fraction)
+    if not (0.005 <= f <= 0.5) or not math.isfinite(f):
+        raise ParameterError(
+            "time_step_fraction",
+            f"{fraction!r} outside the allowed range [0.005, 0.5] of the Rayleigh time step: "
+            "above half of it a Hertz contact is resolved by too few steps and the "
+            "integration becomes inaccurate or unstable; below 0.5 % runs are needlessly slow",
+        )
+    return f
+
+
+def random_quaternions(rng: np.random.Generator, n: int) -> np.ndarray:
+    """n uniformly distributed unit quaternions (w, x, y, z) (Shoemake's method)."""
+    u1, u2, u3 = rng.random((3, n))
+    a = np.sqrt(1.0 - u1)
+    b = np.sqrt(u1)
+    q = np.stack(
+        [a * np.sin(2 * np.pi * u2), a * np.cos(2 * np.pi * u2),
+         b * np.sin(2 * np.pi * u3), b * np.cos(2 * np.pi * u3)], axis=1
+    )
+    return q[:, [3, 0, 1, 2]]  # reorder so that w leads
+
+
+def quat_to_matrix(q: Sequence[float]) -> np.ndarray:
+    out = np.empty((3, 3))
+    K.quat_to_matrix(np.asarray(q, dtype=np.float64), out)
+    return out
+
+
+@dataclass
+class Wall:
+    kind: str  # "plane" or "cylinder"
+    material: str
+    index: int
+
+
+class Simulation:
+    """A DEM scene: materials, clump bodies, walls, contact model and time step."""
+
+    def __init__(
+        self,
+        materials: Sequence[Material],
+        pairs: Mapping[tuple[str, str], PairProperties],
+        dt: float,
+        model: ModelSpec | Mapping | None = None,
+        gravity: Sequence[float] = (0.0, 0.0, -9.81),
+        skin: float | None = None,
+        body_capacity: int = 64,
+    ):
+        self.materials = list(materials)
+        self.material_index = {m.name: k for k, m in enumerate(self.materials)}
+        if len(self.material_index) != len(self.materials):
+            raise ParameterError("materials", "material names must be unique")
+        self.pairs = dict(pairs)
+        self.tables = build_pair_tables(self.materials, self.pairs)
+        self.model = model if isinstance(model, ModelSpec) else ModelSpec.from_mapping(model)
+        self.model_ids = self.model.ids()
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ParameterError("dt", "time step must be a positive number of seconds")
+        self.dt = float(dt)
+        self.gravity = np.asarray(gravity, dtype=np.float64).reshape(3)
+        self._skin = skin
+        self.time = 0.0
+        self.steps = 0
+        self.sphere_steps = 0  # sum over steps of the active sphere count
+        self.nb = 0
+        self.ns = 0
+        self.nw = 0
+        self.stats = np.zeros(8, dtype=np.int64)
+        self.stats[K.STAT_NEED_REBUILD] = 1
+        self._alloc_bodies(body_capacity, body_capacity * 8)
+        self._alloc_pairs(4 * body_capacity * 8)
+        self._alloc_walls(0)
+        self.body_template: list[int] = []
+        self.templates: list[ClumpTemplate] = []
+        self.min_sphere_radius = math.inf
+
+    # ------------------------------------------------------------------ storage
+    def _alloc_bodies(self, nb_cap: int, ns_cap: int) -> None:
+        def grow(old, shape, dtype=np.float64, fill=0):
+            new = np.full(shape, fill, dtype=dtype)
+            if old is not None:
+                new[: old.shape[0]] = old
+            return new
+
+        g = getattr
+        self.b_state = grow(g(self, "b_state", None), nb_cap, np.int64)
+        self.b_pos = grow(g(self, "b_pos", None), (nb_cap, 3))
+        self.b_vel = grow(g(self, "b_vel", None), (nb_cap, 3))
+        self.b_quat = grow(g(self, "b_quat", None), (nb_cap, 4))
+        self.b_angmom = grow(g(self, "b_angmom", None), (nb_cap, 3))
+        self.b_omega = grow(g(self, "b_omega", None), (nb_cap, 3))
+        self.b_invmass = grow(g(self, "b_invmass", None), nb_cap)
+        self.b_mass = grow(g(self, "b_mass", None), nb_cap)
+        self.b_inertia = grow(g(self, "b_inertia", None), (nb_cap, 3), fill=1.0)
+        self.b_bound = grow(g(self, "b_bound", None), nb_cap)
+        self.b_first = grow(g(self, "b_first", None), nb_cap, np.int64)
+        self.b_count = grow(g(self, "b_count", None), nb_cap, np.int64)
+        self.b_material = grow(g(self, "b_material", None), nb_cap, np.int64)
+        self.b_rot = grow(g(self, "b_rot", None), (nb_cap, 3, 3))
+        self.b_invI = grow(g(self, "b_invI", None), (nb_cap, 3, 3))
+        self.b_force = grow(g(self, "b_force", None), (nb_cap, 3))
+        self.b_torque = grow(g(self, "b_torque", None), (nb_cap, 3))
+        self.b_roll = grow(g(self, "b_roll", None), nb_cap)
+        old_ns_cap = self.s_radius.shape[0] if hasattr(self, "s_radius") else 0
+        if ns_cap != old_ns_cap:
+            self.s_local = grow(g(self, "s_local", None), (ns_cap, 3))
+            self.s_radius = grow(g(self, "s_radius", None), ns_cap)
+            self.s_type = grow(g(self, "s_type", None), ns_cap, np.int64)
+            self.s_body = grow(g(self, "s_body", None), ns_cap, np.int64)
+            self.s_pos = grow(g(self, "s_pos", None), (ns_cap, 3))
+            self.s_pos_build = grow(g(self, "s_pos_build", None), (ns_cap, 3))
+            if hasattr(self, "s_wall_hist"):
+                self._alloc_walls(self.nw)
+            if hasattr(self, "p_key"):  # keys are i * ns_cap + j: renumber for the new stride
+                self.p_key[:] = self.p_i * ns_cap + self.p_j
+
+    def _alloc_pairs(self, cap: int) -> None:
+        n = int(self.stats[K.STAT_NPAIRS]) if hasattr(self, "p_i") else 0
+        old = [getattr(self, a, None) for a in ("p_i", "p_j", "p_key", "p_hist", "p_roll")]
+        self.p_i = np.zeros(cap, dtype=np.int64)
+        self.p_j = np.zeros(cap, dtype=np.int64)
+        self.p_key = np.full(cap, np.iinfo(np.int64).max, dtype=np.int64)
+        self.p_hist = np.zeros((cap, 3))
+        self.p_roll = np.zeros((cap, 3))
+        if old[0] is not None and n > 0:
+            for new, o in zip((self.p_i, self.p_j, self.p_key, self.p_hist, self.p_roll), old, strict=False):
+                new[:n] = o[:n]
+
+    def _alloc_walls(self, nw: int) -> None:
+        ns_cap = self.s_radius.shape[0]
+        old_h = getattr(self, "s_wall_hist", None)
+        old_r = getattr(self, "s_wall_roll", None)
+        old_nw = getattr(self, "_hist_nw", 0)
+        self.s_wall_hist = np.zeros((ns_cap * max(nw, 1), 3))
+        self.s_wall_roll = np.zeros((ns_cap * max(nw, 1), 3))
+        if old_h is not None and old_nw == nw and nw > 0:
+            n_old = old_h.shape[0]
+            self.s_wall_hist[:n_old] = old_h
+            self.s_wall_roll[:n_old] = old_r
+        self._hist_nw = nw
+        if not hasattr(self, "w_kind"):
+            self.w_kind = np.zeros(0, dtype=np.int64)
+            self.w_point = np.zeros((0, 3))
+            self.w_dir = np.zeros((0, 3))
+            self.w_radius = np.zeros(0)
+            self.w_length = np.zeros(0)
+            self.w_vel = np.zeros((0, 3))
+            self.w_type = np.zeros(0, dtype=np.int64)
+            self.w_active = np.zeros(0, dtype=np.int64)
+            self.walls: list[Wall] = []
+
+    @property
+    def skin(self) -> float:
+        if self._skin is not None:
+            return self._skin
+        # a fifth of the smallest element radius: lists rebuilt every ~10-40 steps in a pile
+        return 0.4 * self.min_sphere_radius if math.isfinite(self.min_sphere_radius) else 1e-3
+
+    # ------------------------------------------------------------------ building the scene
+    def _material_id(self, name: str, field: str) -> int:
+        if name not in self.material_index:
+            raise ParameterError(
+                field, f"unknown material {name!r}; known: " + ", ".join(self.material_index)
+            )
+        return self.material_index[name]
+
+    def add_body(
+        self,
+        template: ClumpTemplate,
+        material: str,
+        position: Sequence[float],
+        quaternion: Sequence[float] = (1.0, 0.0, 0.0, 0.0),
+        velocity: Sequence[float] = (0.0, 0.0, 0.0),
+        angular_velocity: Sequence[float] = (0.0, 0.0, 0.0),
+        scale: float = 1.0,
+        fixed: bool = False,
+    ) -> int:
+        """Add one rigid clump; returns its body index. Quaternion (w, x, y, z), body frame =
+        the template's principal frame. A fixed body moves with its velocity and feels nothing.
+        """
+        mat = self._material_id(material, "material")
+        if not (scale > 0 and math.isfinite(scale)):
+            raise ParameterError("scale", "size scale must be a positive number")
+        q = np.asarray(quaternion, dtype=np.float64)
+        qn = float(np.linalg.norm(q))
+        if q.shape != (4,) or not math.isfinite(qn) or qn == 0:
+            raise ParameterError("quaternion", "expected 4 finite numbers (w, x, y, z), not all 0")
+        q = q / qn
+        k = len(template.sphere_radius)
+        if self.nb + 1 > self.b_state.shape[0] or self.ns + k > self.s_radius.shape[0]:
+            nb_cap = max(2 * self.b_state.shape[0], self.nb + 1)
+            ns_cap = max(2 * self.s_radius.shape[0], self.ns + k)
+            self._alloc_bodies(nb_cap, ns_cap)
+        try:
+            t_index = next(i for i, t in enumerate(self.templates) if t is template)
+        except StopIteration:
+            self.templates.append(template)
+            t_index = len(self.templates) - 1
+        b, s0 = self.nb, self.ns
+        density = self.materials[mat].density
+        mass = template.mass(density) * scale**3
+        inertia = np.asarray(template.inertia(density)) * scale**5
+        self.b_state[b] = BODY_FIXED if fixed else BODY_FREE
+        self.b_pos[b] = position
+        self.b_vel[b] = velocity
+        self.b_quat[b] = q
+        self.b_mass[b] = mass
+        self.b_invmass[b] = 0.0 if fixed else 1.0 / mass
+        self.b_inertia[b] = inertia
+        self.b_bound[b] = template.bounding_radius * scale
+        self.b_first[b] = s0
+        self.b_count[b] = k
+        self.b_material[b] = mat
+        R = quat_to_matrix(q)
+        w = np.asarray(angular_velocity, dtype=np.float64)
+        # L = R diag(I) R^T omega (space frame)
+        self.b_angmom[b] = R @ (inertia * (R.T @ w)) if not fixed else 0.0
+        self.b_omega[b] = w
+        self.s_local[s0 : s0 + k] = template.sphere_pos * scale
+        self.s_radius[s0 : s0 + k] = template.sphere_radius * scale
+        self.s_type[s0 : s0 + k] = mat
+        self.s_body[s0 : s0 + k] = b
+        self.s_pos[s0 : s0 + k] = np.asarray(position) + (template.sphere_pos * scale) @ R.T
+        self.s_wall_hist[s0 * self.nw : (s0 + k) * self.nw] = 0.0
+        self.s_wall_roll[s0 * self.nw : (s0 + k) * self.nw] = 0.0
+        self.body_template.append(t_index)
+        self.min_sphere_radius = min(self.min_sphere_radius, float(template.sphere_radius.min())
+                                     * scale)
+        self.nb += 1
+        self.ns += k
+        self.stats[K.STAT_NEED_REBUILD] = 1
+        return b
+
+    def _add_wall(self, kind, point, direction, radius, length, velocity, material) -> int:
+        mat = self._material_id(material, "walls.material")
+        d = np.asarray(direction, dtype=np.float64)
+        norm = float(np.linalg.norm(d))
+        if d.shape != (3,) or not math.isfinite(norm) or norm == 0:
+            raise ParameterError("walls.direction", "expected a non-zero 3-vector")
+        self.w_kind = np.append(self.w_kind, kind)
+        self.w_point = np.vstack([self.w_point, np.asarray(point, dtype=np.float64)])
+        self.w_dir = np.vstack([self.w_dir, d / norm])
+        self.w_radius = np.append(self.w_radius, float(radius))
+        self.w_length = np.append(self.w_length, float(length))
+        self.w_vel = np.vstack([self.w_vel, np.asarray(velocity, dtype=np.float64)])
+        self.w_type = np.append(self.w_type, mat)
+        self.w_active = np.append(self.w_active, 1)
+        self.nw += 1
+        self._alloc_walls(self.nw)  # wall histories restart (walls are added before running)
+        self.walls.append(Wall("plane" if kind == K.WALL_PLANE else "cylinder", material,
+                               self.nw - 1))
+        return self.nw - 1
+
+    def add_plane(self, point, normal, material: str, extent: float = math.inf,
+                  velocity=(0.0, 0.0, 0.0)) -> int:
+        """A flat wall through ``point`` facing ``normal``; contact only within ``extent`` of
+        the point (a finite round plate), infinite by default."""
+        return self._add_wall(K.WALL_PLANE, point, normal, extent, 0.0, velocity, material)
+
+    def add_cylinder(self, base, axis, radius: float, length: float, material: str,
+                     velocity=(0.0, 0.0, 0.0)) -> int:
+        """An open tube of zero wall thickness from ``base`` along ``axis``: its inner and outer
+        surfaces and both rims are felt (nuts flowing out under a rising edge touch the rim)."""
+        if not (radius > 0 and length > 0):
+            raise ParameterError("walls.radius", "cylinder radius and length must be positive")
+        return self._add_wall(K.WALL_CYLINDER, base, axis, radius, length, velocity, material)
+
+    def set_wall_velocity(self, wall: int, velocity: Sequence[float]) -> None:
+        self.w_vel[wall] = velocity
+
+    def remove_bodies(self, bodies: np.ndarray) -> None:
+        """Deactivate bodies (they leave the scene; their slots are not reused)."""
+        bodies = np.asarray(bodies, dtype=np.int64)
+        if bodies.size:
+            self.b_state[bodies] = 0
+            self.b_vel[bodies] = 0.0
+            self.b_angmom[bodies] = 0.0
+            self.b_omega[bodies] = 0.0
+            self.stats[K.STAT_NEED_REBUILD] = 1
+
+    # ------------------------------------------------------------------ running
+    def run(self, nsteps: int) -> None:
+        """Advance nsteps time steps (grows the pair buffers when the kernel asks)."""
+        done = 0
+        active_spheres = int(self.b_count[: self.nb][self.b_state[: self.nb] != 0].sum())
+        while done < nsteps:
+            got = K.run_steps(
+                nsteps - done, self.dt, self.gravity, self.skin, self.nb, self.ns, self.nw,
+                self.model_ids, float(self.model.options["epsd_damping_ratio"]),
+                self.b_state, self.b_pos, self.b_vel, self.b_quat, self.b_angmom, self.b_omega,
+                self.b_invmass, self.b_inertia, self.b_bound, self.b_first, self.b_count,
+                self.b_rot, self.b_invI, self.b_force, self.b_torque, self.b_roll,
+                self.s_local, self.s_radius, self.s_type, self.s_body, self.s_pos,
+                self.s_pos_build, self.s_wall_hist, self.s_wall_roll,
+                self.p_i, self.p_j, self.p_key, self.p_hist, self.p_roll,
+                self.w_kind, self.w_point, self.w_dir, self.w_radius, self.w_length, self.w_vel,
+                self.w_type, self.w_active,
+                self.tables.e_star, self.tables.g_star, self.tables.beta, self.tables.mu_s,
+                self.tables.mu_r, self.tables.k_coh, self.stats,
+            )
+            done += got
+            self.steps += got
+            self.time += got * self.dt
+            self.sphere_steps += got * active_spheres
+            if self.stats[K.STAT_STATUS] == K.STATUS_PAIR_OVERFLOW:
+                needed = int(-self.stats[K.STAT_NPAIRS])
+                self.stats[K.STAT_NPAIRS] = self._n_pairs_kept
+                self._alloc_pairs(int(needed * 1.5) + 64)
+                self.stats[K.STAT_NEED_REBUILD] = 1
+            self._n_pairs_kept = int(self.stats[K.STAT_NPAIRS])
+
+    _n_pairs_kept = 0
+
+    def refresh(self) -> None:
+        """Recompute derived state (sphere positions, omega) without stepping."""
+        K.update_kinematics(
+            self.b_state, self.b_pos, self.b_quat, self.b_angmom, self.b_inertia, self.b_first,
+            self.b_count, self.b_rot, self.b_invI, self.b_omega, self.s_local, self.s_pos,
+            self.s_pos_build, self.nb,
+        )
+
+    # ------------------------------------------------------------------ views of the state
+    def active(self) -> np.ndarray:
+        return np.flatnonzero(self.b_state[: self.nb] != 0)
+
+    def free(self) -> np.ndarray:
+        return np.flatnonzero(self.b_state[: self.nb] == BODY_FREE)
+
+    def kinetic_energy(self) -> tuple[float, float]:
+        """(translational, rotational) kinetic energy of the free bodies, J."""
+        return K.kinetic_energy(self.nb, self.b_state, self.b_vel, self.b_omega, self.b_angmom,
+                                self.b_invmass)
+
+    def sphere_state(self, bodies: np.ndarray | None = None):
+        """(positions (n,3), radii (n,), body index (n,)) of the spheres of the given (default
+        all active) bodies, with positions up to date."""
+        self.refresh()
+        if bodies is None:
+            bodies = self.active()
+        mask = np.isin(self.s_body[: self.ns], bodies)
+        return self.s_pos[: self.ns][mask].copy(), self.s_radius[: self.ns][mask].copy(), \
+            self.s_body[: self.ns][mask].copy()
+
+    def body_state(self, b: int) -> dict:
+        """Position, quaternion, velocity and angular velocity of body b (SI, lists)."""
+        self.refresh()
+        return {
+            "position": self.b_pos[b].tolist(),
+            "quaternion": self.b_quat[b].tolist(),
+            "velocity": self.b_vel[b].tolist(),
+            "angular_velocity": self.b_omega[b].tolist(),
+            "active": bool(self.b_state[b] != 0),
+        }
+
+    def contact_pairs(self) -> set[tuple[int, int]]:
+        """The sphere pairs in geometric contact now (from the Verlet list)."""
+        self.refresh()
+        n = int(self.stats[K.STAT_NPAIRS])
+        i, j = self.p_i[:n], self.p_j[:n]
+        d = np.linalg.norm(self.s_pos[i] - self.s_pos[j], axis=1)
+        touching = d < self.s_radius[i] + self.s_radius[j]
+        return set(zip(i[touching].tolist(), j[touching].tolist(), strict=False))
+
+
+def warm_up() -> None:
+    """Compile every kernel (or load it from the disk cache) on a two-body scene."""
+    from engine.dem.templates import NUT_TEMPLATE
+
+    nut = Material("nut", 875.0, 0.3, 7.5e6)
+    steel = Material("steel", 7850.0, 0.3, 7.0e10)
+    pp = PairProperties(0.4, 0.5, 0.3)
+    for rolling in ("type_a", "relative", "epsd"):
+        sim = Simulation([nut, steel], {("nut", "nut"): pp, ("nut", "steel"): pp,
+                                        ("steel", "steel"): pp}, dt=2e-5,
+                         model={"rolling": rolling})
+        sim.add_plane((0, 0, 0), (0, 0, 1), "steel")
+        sim.add_cylinder((0, 0, 0), (0, 0, 1), 0.04, 0.1, "steel")
+        sim.add_body(NUT_TEMPLATE, "nut", (0, 0, 0.008))
+        sim.add_body(NUT_TEMPLATE, "nut", (0.001, 0, 0.023))
+        sim.run(5)
+        sim.kinetic_energy()

@@ -1,0 +1,73 @@
+"""Typed, JSON-serialisable records that leave the engine (results and progress reports)."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, Field
+
+
+class AngleEstimate(BaseModel):
+    """One angle-of-repose method: mean and spread over its sectors, views or flanks."""
+
+    method: str
+    mean_deg: float
+    sd_deg: float
+    n: int
+    values_deg: list[float] = Field(default_factory=list)
+
+
+class PileProfile(BaseModel):
+    """Pile surface height h(r) on the cylinder axis, averaged over sectors (mm)."""
+
+    r_mm: list[float]
+    h_mm: list[float]
+
+
+class StageRecord(BaseModel):
+    name: str
+    end_reason: str  # the stop condition that ended it, or "time cap"
+    sim_time_s: float  # simulated seconds spent in the stage
+    wall_s: float
+    steps: int
+
+
+class Progress(BaseModel):
+    """What a long run reports while it goes (passed to a ``progress`` callback)."""
+
+    stage: str
+    stage_index: int
+    n_stages: int
+    sim_time_s: float  # simulated time since the start of the run
+    sim_time_estimate_s: float  # expected total simulated time (caps where unknown)
+    n_particles: int
+    sphere_steps_per_s: float
+    fraction: float  # 0..1, rough
+
+
+class StackingResult(BaseModel):
+    """The outcome of one stacking-angle (cylinder-lifting) simulation and how it was made."""
+
+    kind: str = "stacking_angle"
+    angle_deg: float  # headline angle: the surface method's mean
+    angle_sd_deg: float
+    surface: AngleEstimate
+    silhouette: AngleEstimate
+    height_ratio_angle_deg: float  # atan(2H/D), a sanity bound
+    pile_height_mm: float
+    pile_base_radius_mm: float
+    profile: PileProfile
+    n_generated: int  # clumps the factory made
+    n_in_pile: int
+    n_removed: int  # left the plate and were deleted
+    n_spilled: int  # outside the cylinder when the fill ended
+    stages: list[StageRecord]
+    steps: int
+    dt_s: float
+    wall_s: float
+    sphere_steps_per_s: float
+    preset: str
+    preset_settings: dict
+    model_spec: dict
+    parameters: dict[str, float]
+    seed: int
+    engine_version: str
+    files: dict[str, str] = Field(default_factory=dict)

@@ -1,0 +1,1 @@
+"""Experiments as ordered stages: the stacking-angle test and the virtual bench tests."""

@@ -1,0 +1,392 @@
+"""The cylinder-lifting stacking-angle test (study.md section 2), as an ordered list of stages.
+
+fill    the factory above the cylinder generates nuts (200/s in batches of 10) until the bed
+        reaches the rim (or a set count), then waits until every nut has come down
+settle  until the rms speed of the nuts is below a threshold (time cap)
+lift    the cylinder rises at 0.05 m/s until its bottom rim clears the pile top (time cap)
+settle  again, until at rest (time cap)
+measure angle of repose by the surface and silhouette methods, atan(2H/D), profile, counts
+
+Nuts that leave the plate (fall over its edge) are removed and counted. Everything inside is
+SI; the preset settings use mm where users type them (names end in ``_mm``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from engine import ENGINE_VERSION
+from engine.dem.factory import CylinderRegion, Factory
+from engine.dem.materials import Material, ModelSpec, PairProperties
+from engine.dem.simulation import Simulation, check_time_step_fraction, rayleigh_time_step
+from engine.dem.templates import NUT_TEMPLATE, ClumpTemplate, template_from_spec
+from engine.params import ParameterError, validate_parameters
+from engine.result import Progress, StackingResult, StageRecord
+
+
+@dataclass
+class StackingSettings:
+    """The scene's geometry and protocol. Lengths in mm (user-facing), times in s."""
+
+    cylinder_diameter_mm: float = 80.0
+    cylinder_height_mm: float = 150.0
+    plate_radius_mm: float = 250.0
+    lift_speed: float = 0.05  # m/s
+    factory_rate: float = 200.0  # clumps per second
+    factory_interval: float = 0.05  # s between batches (rate * interval clumps each)
+    factory_speed: float = 0.5  # m/s downward
+    factory_gap_mm: float = 20.0  # region bottom above the rim
+    factory_depth_mm: float = 80.0  # region height
+    size_sd: float = 0.025  # relative sd of the size scale (nut width sd / width, study 1)
+    n_particles: int = 0  # 0: fill to the rim; > 0: generate exactly this many
+    max_particles: int = 600
+    fill_margin_mm: float = 4.0  # stop generating when the bed is this close to the rim
+    time_step_fraction: float = 0.2  # of the Rayleigh time step of the smallest sphere
+    settle_speed: float = 0.01  # m/s, rms speed below which the bed counts as at rest
+    landed_speed: float = 0.1  # m/s, rms speed that ends the fill once generation has stopped
+    fill_cap: float = 6.0  # s, time caps of the stages
+    settle_cap: float = 1.5
+    lift_clearance_mm: float = 3.0  # rim above the highest nut when the lift ends
+    final_settle_cap: float = 2.0
+    min_stage_time: float = 0.1  # s, a settle stage lasts at least this long
+    template: str = "nut"
+    n_sectors: int = 8
+    n_views: int = 8
+
+    def validate(self) -> StackingSettings:
+        def need(name: str, ok: bool, allowed: str) -> None:
+            if not ok:
+                raise ParameterError(f"settings.{name}",
+                                     f"value {getattr(self, name)!r} outside {allowed}")
+
+        need("cylinder_diameter_mm", 30 <= self.cylinder_diameter_mm <= 1000, "[30, 1000] mm")
+        need("cylinder_height_mm", 20 <= self.cylinder_height_mm <= 1000, "[20, 1000] mm")
+        need("plate_radius_mm", self.plate_radius_mm >= self.cylinder_diameter_mm,
+             "[cylinder diameter, inf) mm")
+        need("lift_speed", 0.001 <= self.lift_speed <= 1.0, "[0.001, 1] m/s")
+        need("factory_rate", 1 <= self.factory_rate <= 10000, "[1, 10000] 1/s")
+        need("factory_interval", 0.001 <= self.factory_interval <= 1.0, "[0.001, 1] s")
+        need("factory_speed", 0 <= self.factory_speed <= 10, "[0, 10] m/s")
+        need("size_sd", 0 <= self.size_sd <= 0.2, "[0, 0.2]")
+        need("n_particles", 0 <= self.n_particles <= 5000, "[0, 5000]")
+        need("max_particles", 1 <= self.max_particles <= 5000, "[1, 5000]")
+        need("settle_speed", 1e-5 <= self.settle_speed <= 1.0, "[1e-5, 1] m/s")
+        need("landed_speed", 1e-5 <= self.landed_speed <= 1.0, "[1e-5, 1] m/s")
+        need("n_sectors", 8 <= self.n_sectors <= 72, "[8, 72]")
+        need("n_views", 4 <= self.n_views <= 72, "[4, 72]")
+        for cap in ("fill_cap", "settle_cap", "final_settle_cap"):
+            need(cap, 0.0 < getattr(self, cap) <= 60.0, "(0, 60] s")
+        check_time_step_fraction(self.time_step_fraction)
+        return self
+
+
+PRESETS: dict[str, dict[str, object]] = {
+    # the study's full setup: 80 x 150 mm cylinder filled to the rim (about 170-200 nuts)
+    "paper": {},
+    # a smaller pile that still forms a cone: a 80 x 70 mm cylinder, about 80 nuts
+    "quick": {"cylinder_height_mm": 70.0, "plate_radius_mm": 200.0, "final_settle_cap": 1.0,
+              "settle_cap": 1.0},
+}
+
+
+def resolve_settings(preset: str, overrides: Mapping[str, object] | None) -> StackingSettings:
+    if preset not in PRESETS:
+        raise ParameterError("preset", f"unknown preset {preset!r}; allowed: "
+                             + ", ".join(PRESETS))
+    values: dict[str, object] = dict(PRESETS[preset])
+    known = {f.name: f.type for f in fields(StackingSettings)}
+    for key, value in (overrides or {}).items():
+        if key not in known:
+            raise ParameterError(f"settings.{key}", "unknown setting; known: " + ", ".join(known))
+        values[key] = value
+    defaults = StackingSettings()
+    typed: dict[str, object] = {}
+    for key, value in values.items():
+        kind = type(getattr(defaults, key))
+        try:
+            typed[key] = kind(value)  # type: ignore[call-arg]
+        except (TypeError, ValueError):
+            raise ParameterError(f"settings.{key}", f"expected a {kind.__name__}") from None
+    return StackingSettings(**typed).validate()  # type: ignore[arg-type]
+
+
+def materials_from_parameters(p: Mapping[str, float]):
+    """Materials and pair properties of the nut / steel scene from the public parameters."""
+    nut = Material("nut", p["nut.density"], p["nut.poisson_ratio"], p["nut.shear_modulus"])
+    steel = Material("steel", p["steel.density"], p["steel.poisson_ratio"],
+                     p["steel.shear_modulus"])
+    nn = PairProperties(p["nut-nut.restitution"], p["nut-nut.static_friction"],
+                        p["nut-nut.rolling_friction"])
+    ns = PairProperties(p["nut-steel.restitution"], p["nut-steel.static_friction"],
+                        p["nut-steel.rolling_friction"])
+    # steel never touches steel here; the entry only completes the table
+    return [nut, steel], {("nut", "nut"): nn, ("nut", "steel"): ns, ("steel", "steel"): ns}
+
+
+def _bed_level(sim: Simulation, bodies: np.ndarray, n_sectors: int) -> float:
+    """Median over azimuthal sectors of the highest sphere top of the given bodies, m."""
+    if bodies.size == 0:
+        return 0.0
+    sp, sr, sb = sim.sphere_state(bodies)
+    sector = ((np.arctan2(sp[:, 1], sp[:, 0]) + np.pi) / (2 * np.pi) * n_sectors).astype(int)
+    tops = np.zeros(n_sectors)
+    np.maximum.at(tops, np.clip(sector, 0, n_sectors - 1), sp[:, 2] + sr)
+    return float(np.median(tops))
+
+
+class _Clock:
+    """Runs a simulation in chunks, reports progress, removes nuts that leave the plate."""
+
+    def __init__(self, sim: Simulation, plate_radius: float, progress, n_stages: int,
+                 estimate: float):
+        self.sim = sim
+        self.plate_radius = plate_radius
+        self.progress = progress
+        self.n_stages = n_stages
+        self.estimate = estimate
+        self.removed = 0
+        self.stage = ""
+        self.stage_index = 0
+        self.t_wall0 = time.perf_counter()
+        self.last_report = -1.0
+        self.chunk = max(1, int(round(0.005 / sim.dt)))
+
+    def advance(self, steps: int | None = None) -> None:
+        sim = self.sim
+        sim.run(steps or self.chunk)
+        act = sim.active()
+        if act.size:
+            p = sim.b_pos[act]
+            gone = act[(p[:, 2] < -0.05) | (np.hypot(p[:, 0], p[:, 1]) > 2 * self.plate_radius)]
+            if gone.size:
+                sim.remove_bodies(gone)
+                self.removed += int(gone.size)
+        self.report()
+
+    def report(self, force: bool = False) -> None:
+        if self.progress is None:
+            return
+        now = time.perf_counter()
+        if not force and now - self.last_report < 0.5:
+            return
+        self.last_report = now
+        wall = now - self.t_wall0
+        sim = self.sim
+        self.progress(Progress(
+            stage=self.stage, stage_index=self.stage_index, n_stages=self.n_stages,
+            sim_time_s=sim.time, sim_time_estimate_s=max(self.estimate, sim.time),
+            n_particles=int(sim.active().size),
+            sphere_steps_per_s=sim.sphere_steps / wall if wall > 0 else 0.0,
+            fraction=min(1.0, sim.time / max(self.estimate, 1e-9)),
+        ))
+
+    def rms_speed(self) -> float:
+        sim = self.sim
+        free = sim.free()
+        if free.size == 0:
+            return 0.0
+        et, er = sim.kinetic_energy()
+        return math.sqrt(2.0 * (et + er) / float(sim.b_mass[free].sum()))
+
+
+def run_stacking(
+    parameters: Mapping[str, float],
+    preset: str = "quick",
+    seed: int = 0,
+    progress: Callable[[Progress], None] | None = None,
+    out_dir: str | Path | None = None,
+    model: Mapping | None = None,
+    overrides: Mapping[str, object] | None = None,
+) -> StackingResult:
+    """Run the whole stacking-angle protocol; see ``engine.api.run_stacking_angle``."""
+    params = validate_parameters(parameters)
+    settings = resolve_settings(preset, overrides)
+    spec = ModelSpec.from_mapping(model)
+    if not isinstance(seed, int) or seed < 0:
+        raise ParameterError("seed", "must be a non-negative integer")
+    template: ClumpTemplate = (
+        NUT_TEMPLATE if settings.template == "nut" else template_from_spec(settings.template)
+    )
+    t_start = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    materials, pairs = materials_from_parameters(params)
+    factory = Factory(template, "nut", CylinderRegion(0, 0, 0, 0, 0), size_sd=settings.size_sd)
+    r_min = float(template.sphere_radius.min()) * factory.min_scale()
+    dt = settings.time_step_fraction * rayleigh_time_step(
+        r_min, params["nut.density"], params["nut.shear_modulus"], params["nut.poisson_ratio"]
+    )
+    sim = Simulation(materials, pairs, dt=dt, model=spec, body_capacity=256)
+    rc = settings.cylinder_diameter_mm / 2000.0
+    hc = settings.cylinder_height_mm / 1000.0
+    plate_r = settings.plate_radius_mm / 1000.0
+    sim.add_plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), "steel", extent=plate_r)
+    cyl = sim.add_cylinder((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), rc, hc, "steel")
+    region_z = hc + settings.factory_gap_mm / 1000.0
+    factory.region = CylinderRegion(0.0, 0.0, rc - 0.001, region_z,
+                                    region_z + settings.factory_depth_mm / 1000.0)
+    factory.velocity = (0.0, 0.0, -settings.factory_speed)
+
+    lift_cap = (hc + 0.05) / settings.lift_speed
+    estimate = 1.0 + settings.settle_cap * 0.5 + hc * 0.6 / settings.lift_speed + 0.5
+    clock = _Clock(sim, plate_r, progress, 4, estimate)
+    stages: list[StageRecord] = []
+
+    def stage(name: str, index: int):
+        clock.stage, clock.stage_index = name, index
+        clock.report(force=True)
+        return sim.time, sim.steps, time.perf_counter()
+
+    def close(name: str, reason: str, t0: float, s0: int, w0: float) -> None:
+        stages.append(StageRecord(name=name, end_reason=reason, sim_time_s=sim.time - t0,
+                                  wall_s=time.perf_counter() - w0, steps=sim.steps - s0))
+
+    def sphere_tops(bodies: np.ndarray) -> np.ndarray:
+        sp, sr, _ = sim.sphere_state(bodies)
+        return sp[:, 2] + sr
+
+    # ---- fill
+    t0, s0, w0 = stage("fill", 0)
+    per_batch = max(1, int(round(settings.factory_rate * settings.factory_interval)))
+    target = settings.n_particles
+    generated = 0
+    generating = True
+    next_batch = sim.time
+    reason = "time cap"
+    nut_volume = template.volume
+    area = math.pi * rc * rc
+    margin = settings.fill_margin_mm / 1000.0
+    while sim.time - t0 < settings.fill_cap:
+        if generating and sim.time >= next_batch - 1e-12:
+            want = per_batch
+            limit = target if target > 0 else settings.max_particles
+            want = min(want, limit - generated)
+            if target == 0:
+                # fill to the rim: the bed level (median over azimuthal sectors of the highest
+                # nut resting inside the cylinder; a median ignores one nut bouncing high) plus
+                # the level the nuts still in the air will add at a 0.6 packing fraction
+                act = sim.active()
+                inside = act[np.hypot(sim.b_pos[act, 0], sim.b_pos[act, 1]) < rc]
+                speed = np.linalg.norm(sim.b_vel[inside], axis=1)
+                slow = inside[speed < 0.1]
+                level = _bed_level(sim, slow, settings.n_sectors)
+                airborne = int(inside.size - slow.size)
+                projected = level + airborne * nut_volume / (0.6 * area)
+                room = (hc - margin - projected) * 0.6 * area / nut_volume
+                want = min(want, int(max(room, 0.0)))
+                if level >= hc - margin or (airborne == 0 and room < 1.0):
+                    generating = False  # full: the bed is at the rim
+                    want = 0
+            if want > 0:
+                placed = factory.insert(sim, want, rng)
+                generated += len(placed)
+            if target > 0 and generated >= target or generated >= settings.max_particles:
+                generating = False
+            next_batch += settings.factory_interval
+        clock.advance()
+        # every nut has landed: the collisions of the fall are over
+        if not generating and clock.rms_speed() < settings.landed_speed:
+            reason = f"factory done, rms speed below {settings.landed_speed:g} m/s"
+            break
+    close("fill", reason, t0, s0, w0)
+    act = sim.active()
+    n_spilled = int(np.sum(np.hypot(sim.b_pos[act, 0], sim.b_pos[act, 1]) > rc)) + clock.removed
+
+    def settle(name: str, index: int, cap: float) -> None:
+        t0, s0, w0 = stage(name, index)
+        reason = "time cap"
+        while sim.time - t0 < cap:
+            clock.advance()
+            if sim.time - t0 >= settings.min_stage_time and clock.rms_speed() < \
+                    settings.settle_speed:
+                reason = f"rms speed below {settings.settle_speed:g} m/s"
+                break
+        close(name, reason, t0, s0, w0)
+
+    settle("settle", 1, settings.settle_cap)
+
+    # ---- lift
+    t0, s0, w0 = stage("lift", 2)
+    sim.set_wall_velocity(cyl, (0.0, 0.0, settings.lift_speed))
+    reason = "time cap"
+    clearance = settings.lift_clearance_mm / 1000.0
+    while sim.time - t0 < lift_cap:
+        clock.advance()
+        act = sim.active()
+        top = float(sphere_tops(act).max()) if act.size else 0.0
+        if sim.w_point[cyl, 2] > top + clearance:
+            reason = "rim cleared the pile"
+            break
+    sim.set_wall_velocity(cyl, (0.0, 0.0, 0.0))
+    sim.w_active[cyl] = 0  # out of reach now; it no longer takes part
+    close("lift", reason, t0, s0, w0)
+
+    settle("settle2", 3, settings.final_settle_cap)
+    clock.stage = "measure"
+    clock.report(force=True)
+
+    # ---- measure
+    from engine.measure.repose import measure_pile
+
+    act = sim.active()
+    on_plate = act[sim.b_pos[act, 2] > -0.01]
+    sp, sr, sb = sim.sphere_state(on_plate)
+    meas = measure_pile(sp, sr, sb, axis_xy=(0.0, 0.0), plate_z=0.0,
+                        n_sectors=settings.n_sectors, n_views=settings.n_views)
+    wall = time.perf_counter() - t_start
+    result = StackingResult(
+        angle_deg=meas.surface.mean_deg,
+        angle_sd_deg=meas.surface.sd_deg,
+        surface=meas.surface,
+        silhouette=meas.silhouette,
+        height_ratio_angle_deg=meas.height_ratio_angle_deg,
+        pile_height_mm=meas.pile_height_mm,
+        pile_base_radius_mm=meas.pile_base_radius_mm,
+        profile=meas.profile,
+        n_generated=generated,
+        n_in_pile=meas.n_in_pile,
+        n_removed=clock.removed,
+        n_spilled=n_spilled,
+        stages=stages,
+        steps=sim.steps,
+        dt_s=dt,
+        wall_s=wall,
+        sphere_steps_per_s=sim.sphere_steps / wall if wall > 0 else 0.0,
+        preset=preset,
+        preset_settings=asdict(settings),
+        model_spec=spec.to_dict(),
+        parameters=params,
+        seed=seed,
+        engine_version=ENGINE_VERSION,
+    )
+    if out_dir is not None:
+        result.files = _write_outputs(Path(out_dir), sim, on_plate, sp, sr, sb, meas, result)
+    return result
+
+
+def _write_outputs(out: Path, sim: Simulation, bodies, sp, sr, sb, meas, result) -> dict:
+    from engine.measure.output import plot_side_view, save_state_npz, write_vtp
+
+    out.mkdir(parents=True, exist_ok=True)
+    files = {
+        "result": str(out / "result.json"),
+        "side_view": str(out / "pile_side.png"),
+        "state": str(out / "final_state.npz"),
+        "vtp": str(out / "pile.vtp"),
+    }
+    plot_side_view(files["side_view"], sp, sr, meas,
+                   title=f"stacking angle {result.angle_deg:.2f} deg (surface), "
+                         f"{result.silhouette.mean_deg:.2f} deg (silhouette)")
+    save_state_npz(files["state"], sphere_pos=sp, sphere_radius=sr, sphere_body=sb,
+                   body_pos=sim.b_pos[bodies], body_quat=sim.b_quat[bodies],
+                   body_vel=sim.b_vel[bodies], body_omega=sim.b_omega[bodies])
+    write_vtp(files["vtp"], sp, sr, sb)
+    result.files = files
+    Path(files["result"]).write_text(json.dumps(result.model_dump(), indent=2))
+    return files
