@@ -183,7 +183,8 @@ def build_pair_tables(
                 + (1 - mb.poisson_ratio**2) / mb.youngs_modulus
             )
             tab["g_star"][a, b] = 1.0 / (
-                (2 - ma.poisson_ratio) / ma.shear_modulus + (2 - mb.poisson_ratio) / mb.shear_modulus
+                (2 - ma.poisson_ratio) / ma.shear_modulus
+                + (2 - mb.poisson_ratio) / mb.shear_modulus
             )
             tab["beta"][a, b] = damping_beta(props.restitution)
             tab["mu_s"][a, b] = props.static_friction

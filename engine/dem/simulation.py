@@ -163,7 +163,9 @@ class Simulation:
         self.p_hist = np.zeros((cap, 3))
         self.p_roll = np.zeros((cap, 3))
         if old[0] is not None and n > 0:
-            for new, o in zip((self.p_i, self.p_j, self.p_key, self.p_hist, self.p_roll), old, strict=False):
+            for new, o in zip(
+                (self.p_i, self.p_j, self.p_key, self.p_hist, self.p_roll), old, strict=True
+            ):
                 new[:n] = o[:n]
 
     def _alloc_walls(self, nw: int) -> None:
@@ -350,6 +352,28 @@ class Simulation:
             self._n_pairs_kept = int(self.stats[K.STAT_NPAIRS])
 
     _n_pairs_kept = 0
+
+    def rebuild_neighbours(self) -> None:
+        """Rebuild the Verlet list now (normally done inside ``run`` when needed)."""
+        self.refresh()
+        while True:
+            got = K.build_pairs(
+                self.b_state, self.b_pos, self.b_bound, self.b_first, self.b_count, self.s_pos,
+                self.s_radius, self.nb, self.s_radius.shape[0], self.skin, self.p_i, self.p_j,
+                self.p_key, self.p_hist, self.p_roll, int(self.stats[K.STAT_NPAIRS]),
+            )
+            if got >= 0:
+                break
+            self._alloc_pairs(int(-got * 1.5) + 64)
+        self.stats[K.STAT_NPAIRS] = got
+        self.stats[K.STAT_NEED_REBUILD] = 0
+        self._n_pairs_kept = got
+        self.s_pos_build[: self.ns] = self.s_pos[: self.ns]
+
+    def verlet_pairs(self) -> set[tuple[int, int]]:
+        """The sphere pairs currently in the Verlet list."""
+        n = int(self.stats[K.STAT_NPAIRS])
+        return set(zip(self.p_i[:n].tolist(), self.p_j[:n].tolist(), strict=True))
 
     def refresh(self) -> None:
         """Recompute derived state (sphere positions, omega) without stepping."""

@@ -1,0 +1,137 @@
+"""Friction, rolling resistance and rigid rotation against analytic solutions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from engine.dem.materials import Material, PairProperties
+from engine.dem.simulation import Simulation, rayleigh_time_step
+from engine.dem.templates import NUT_SPHERES_MM, make_template, sphere_template
+
+G = 9.81
+NUT = Material("nut", 875.4, 0.3, 7.5e6)
+STEEL = Material("steel", 7850.0, 0.3, 7.0e10)
+
+
+def _sim(pair: PairProperties, gravity, dt: float, model=None) -> Simulation:
+    pairs = {("nut", "nut"): pair, ("nut", "steel"): pair, ("steel", "steel"): pair}
+    return Simulation([NUT, STEEL], pairs, dt=dt, model=model, gravity=gravity)
+
+
+def _glued_group():
+    """Four nuts glued side by side (the lab's static-friction specimen), flat in x-y."""
+    spheres = [(x, y, 0.0, r) for y in (-22.5, -7.5, 7.5, 22.5) for x, _, _, r in NUT_SPHERES_MM]
+    return make_template(spheres, name="four-nuts")
+
+
+def _incline_run(angle_deg: float, mu: float, t_end: float):
+    tpl = _glued_group()
+    # the group's flat plane is normal to its largest principal moment, the body z axis
+    assert np.ptp(tpl.sphere_pos[:, 2]) < 1e-9
+    a = math.radians(angle_deg)
+    pair = PairProperties(restitution=0.3, static_friction=mu, rolling_friction=0.3)
+    dt = 0.2 * rayleigh_time_step(0.004, NUT.density, NUT.shear_modulus, NUT.poisson_ratio)
+    # tilting the plate = tilting gravity in the plate's frame
+    sim = _sim(pair, (G * math.sin(a), 0.0, -G * math.cos(a)), dt)
+    sim.add_plane((0, 0, 0), (0, 0, 1), "steel")
+    r_max = float(tpl.sphere_radius.max())
+    sim.add_body(tpl, "nut", (0.0, 0.0, r_max - 2e-6))
+    times, xs, vs = [], [], []
+    while sim.time < t_end:
+        sim.run(50)
+        times.append(sim.time)
+        xs.append(sim.b_pos[0, 0])
+        vs.append(sim.b_vel[0, 0])
+    return np.array(times), np.array(xs), np.array(vs)
+
+
+def test_glued_group_stays_below_friction_angle():
+    mu = 0.5  # atan(0.5) = 26.57 deg
+    t, x, v = _incline_run(25.0, mu, 0.5)
+    # the tangential spring deforms elastically (micrometres) but the group does not slide
+    assert abs(x[-1] - x[len(x) // 2]) < 2e-6
+    assert abs(v[-1]) < 1e-4
+
+
+def test_glued_group_slides_above_friction_angle_with_coulomb_acceleration():
+    mu, angle = 0.5, 29.0
+    t, x, v = _incline_run(angle, mu, 0.4)
+    a_theory = G * (math.sin(math.radians(angle)) - mu * math.cos(math.radians(angle)))
+    window = t > 0.1  # after the landing transient
+    slope = np.polyfit(t[window], v[window], 1)[0]
+    assert slope == pytest.approx(a_theory, rel=0.02)
+
+
+@pytest.mark.parametrize("mu_r,v0", [(0.05, 0.2), (0.1, 0.3)])
+def test_type_a_rolling_sphere_stops_at_analytic_distance(mu_r, v0):
+    radius = 0.005
+    pair = PairProperties(restitution=0.5, static_friction=0.5, rolling_friction=mu_r)
+    dt = 0.2 * rayleigh_time_step(radius, NUT.density, NUT.shear_modulus, NUT.poisson_ratio)
+    sim = _sim(pair, (0.0, 0.0, -G), dt, model={"rolling": "type_a"})
+    sim.add_plane((0, 0, 0), (0, 0, 1), "steel")
+    tpl = sphere_template(radius)
+    # start on the plate at the static Hertz overlap, rolling without slip
+    m = tpl.mass(NUT.density)
+    e_star = sim.tables.e_star[0, 1]
+    overlap = (m * G / (4.0 / 3.0 * e_star * math.sqrt(radius))) ** (2.0 / 3.0)
+    sim.add_body(tpl, "nut", (0.0, 0.0, radius - overlap), velocity=(v0, 0.0, 0.0),
+                 angular_velocity=(0.0, v0 / radius, 0.0))
+    t_stop = v0 / (5.0 / 7.0 * mu_r * G)
+    while sim.time < 1.5 * t_stop:
+        sim.run(100)
+    assert abs(sim.b_vel[0, 0]) < 1e-4  # it has stopped and stays stopped (no chatter)
+    distance = sim.b_pos[0, 0]
+    assert distance == pytest.approx(0.7 * v0**2 / (mu_r * G), rel=0.03)
+
+
+def _tumbler():
+    tpl = make_template([(0, 0, 0, 5.0), (12.0, 0, 0, 4.0), (0, 8.0, 0, 3.0)], name="L")
+    inertia = tpl.inertia(1000.0)
+    assert inertia[0] < inertia[1] < inertia[2]
+    return tpl, inertia
+
+
+def _state_energy_momentum(sim: Simulation, inertia):
+    sim.refresh()
+    R = sim.b_rot[0]
+    w_body = R.T @ sim.b_omega[0]
+    energy = 0.5 * float(np.sum(inertia * w_body**2))
+    momentum = R @ (inertia * w_body)
+    return energy, momentum, w_body
+
+
+def test_torque_free_tumbling_conserves_energy_and_momentum_and_flips():
+    tpl, inertia = _tumbler()
+    mat = Material("m", 1000.0, 0.3, 1e7)
+    pp = PairProperties(0.5, 0.5, 0.1)
+    sim = Simulation([mat], {("m", "m"): pp}, dt=3e-4, gravity=(0, 0, 0))
+    # spin about the intermediate axis (body y) with a small perturbation
+    sim.add_body(tpl, "m", (0, 0, 0), angular_velocity=(0.3, 10.0, 0.3))
+    e0, l0, w0 = _state_energy_momentum(sim, inertia)
+    signs = []
+    worst_e = worst_l = 0.0
+    for _ in range(100):
+        sim.run(100)
+        e, lv, w = _state_energy_momentum(sim, inertia)
+        worst_e = max(worst_e, abs(e - e0) / e0)
+        worst_l = max(worst_l, float(np.linalg.norm(lv - l0) / np.linalg.norm(l0)))
+        signs.append(np.sign(w[1]))
+    assert sim.steps == 10_000
+    assert worst_e < 1e-6
+    assert worst_l < 1e-6
+    # the intermediate-axis (Dzhanibekov) flip: the spin about body y reverses
+    assert -1.0 in signs and signs[0] == 1.0
+
+
+def test_stable_spin_about_major_axis_stays():
+    tpl, inertia = _tumbler()
+    mat = Material("m", 1000.0, 0.3, 1e7)
+    pp = PairProperties(0.5, 0.5, 0.1)
+    sim = Simulation([mat], {("m", "m"): pp}, dt=1e-4, gravity=(0, 0, 0))
+    sim.add_body(tpl, "m", (0, 0, 0), angular_velocity=(0.05, 0.05, 10.0))
+    sim.run(10_000)
+    _, _, w = _state_energy_momentum(sim, inertia)
+    assert w[2] > 9.9
