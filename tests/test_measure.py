@@ -146,6 +146,19 @@ def test_nut_layer_cone_angles(theta):
     assert abs(m.silhouette.mean_deg - theta) < 2.0
 
 
+def test_truncated_cone_silhouette_skips_the_flat_top():
+    # a 40 deg cone cut flat at 60 % of its height (top radius 40 mm of 100): the silhouette
+    # fits the flank below the shoulder; the surface method's fixed 15-85 % window of the base
+    # radius takes in the plateau, as physics.md defines it, and reads low.
+    pos, rad = sphere_cone(40.0, seed=7)
+    keep = pos[:, 2] + rad <= 0.6 * 0.1 * np.tan(np.radians(40.0))
+    m = measure_pile(pos[keep], rad[keep], np.arange(keep.sum()))
+    assert abs(m.silhouette.mean_deg - 40.0) < 1.5
+    assert m.surface.mean_deg < 35.0
+    for f in m.flanks:
+        assert abs(f.crest_u_m) > 0.035  # the crest is the shoulder, not the apex
+
+
 def test_single_methods_agree_with_measure_pile():
     pos, rad = sphere_cone(35.0, seed=3)
     m = measure_pile(pos, rad, np.arange(rad.size), n_sectors=12, n_views=4)

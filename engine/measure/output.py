@@ -71,11 +71,11 @@ def plot_side_view(path, sphere_pos, sphere_radius, measurement: PileMeasurement
         def line(uu, f=flank):
             return (f.intercept_m + f.slope * uu - measurement.plate_z) * 1e3
         left = flank.side == "left"
-        apex_side = flank.u_end_m if left else flank.u_start_m
+        crest_side = flank.u_end_m if left else flank.u_start_m
         toe_side = flank.u_start_m if left else flank.u_end_m
-        # solid over the fitted window, dashed over the excluded ends up to apex and toe
+        # solid over the fitted window, dashed over the excluded ends up to crest and toe
         for u0, u1, style in ((flank.u_start_m, flank.u_end_m, "-"),
-                              (toe_side, flank.toe_u_m, "--"), (apex_side, flank.apex_u_m, "--")):
+                              (toe_side, flank.toe_u_m, "--"), (crest_side, flank.crest_u_m, "--")):
             uu = np.array([u0, u1])
             ax.plot(uu * 1e3, line(uu), style, color="tab:red", lw=1.6)
         um = 0.5 * (flank.u_start_m + flank.u_end_m)

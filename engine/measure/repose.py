@@ -13,25 +13,35 @@ Methods (physics.md "Angle of repose"; study.md section 2 for how the lab measur
 ``surface_angle``
     N azimuthal sectors about the axis (default 8), radial bins of width ``bin_width``
     (default one particle size, taken as 2 x the mean element radius: a sphere's diameter, 11 mm
-    for the study's nut, whose width is 15 mm and length 25 mm). A sphere counts in every radial
-    bin its horizontal extent reaches (the annulus, within the sector of its centre), with the
-    height of its highest point over that bin, z + sqrt(r^2 - d^2), d the radial distance from
-    its centre to the bin (0 inside). So each bin holds the true highest surface point over it,
-    not just the tops of spheres centred in it; on a slope that point sits at the bin's uphill
-    edge in every bin alike, which shifts the line but not its slope. Bins whose centre lies
+    for the study's nut, whose width is 15 mm and length 25 mm). A sphere counts in every
+    (sector, bin) cell its horizontal disk reaches, with the height of its highest point over
+    that cell, z + sqrt(r^2 - d^2), d the horizontal distance from its centre to the cell (0
+    inside). So each cell holds the true highest point of the pile surface over it, not the top
+    of whichever sphere happens to be centred in it; on a slope that point sits at the cell's
+    uphill edge in every bin alike, which shifts the line but not its slope. (Counting spheres
+    in their centre cell only biased the angle low by 1-1.7 deg on synthetic nut cones:
+    the small cells near the axis hold few centres and so read low.) Bins whose centre lies
     between 15 % and 85 % of the pile base radius are fitted with z = a + b r by least squares,
     angle = atan|b| per sector (at least 3 bins); mean and sample sd over sectors.
+    Known bias: on a grain-rough surface the highest point of a cell rises with the number of
+    grains in it, more so in the larger outer cells, so the angle reads slightly low (-0.4 deg
+    for a cone of spheres roughened by +-0.3 r, about -1 deg for +-1 r).
 ``silhouette_angle``
     What a side photo sees (the lab's CAD measurement): for view azimuths spread over 180 deg
     (default 8) the spheres are projected on the vertical plane of the view; the upper outline
     at horizontal coordinate u is max_s z_s + sqrt(r_s^2 - (u - u_s)^2), on a grid of spacing
     ``du`` (default mean radius / 8). The apex is the median u of outline points within 10 % of
-    the top (a plateau gives its middle, not one end). Each flank runs from the apex to the
-    outermost covered u (the toe); the straight line is fitted to outline points between 15 %
-    and 85 % of the flank's *horizontal* extent measured from the apex. The horizontal window is
+    the top. Each flank runs from its crest, the outermost outline point on its side within
+    10 % of the top height (so a flat or rounded top is not taken for flank; on a sharp cone
+    the crest is next to the apex), to the outermost covered u (the toe); the straight line is
+    fitted to outline points between 15 % and 85 % of the flank's *horizontal* extent measured
+    from the crest. A heap whose crest-to-toe width is under 3 particle sizes (a flat layer is
+    all "top") takes its flanks from the apex instead. The horizontal window is
     chosen over a height window because it stays correct for low piles: a flat layer's outline
     is flat over its whole width, and a height window would fit the round end of its last
     sphere. Angle = atan|slope| per flank; mean and sample sd over all flanks of all views.
+    The outline is the upper envelope over the pile's whole depth, as on a photo, so grain
+    roughness biases it low too, somewhat less than the surface method (-0.3 deg at +-0.3 r).
 ``height_ratio_angle``
     atan(2H / D), H the pile height above the plate (top of the highest pile sphere), D twice the
     base radius: a sanity bound, exact for an ideal cone.
@@ -44,8 +54,12 @@ single nut at the toe does not set the window for all sectors.
 
 Piles are "measurable" when their own base radius (the same 98 % figure about the bottom
 layer's centroid) is at least 3 particle sizes (3 bins); smaller or empty piles give NaN angles
-with n = 0 and never raise. Arithmetic is SI; mm and degrees appear
-only in the output records (``PileMeasurement``, ``AngleEstimate``, ``PileProfile``).
+with n = 0 and never raise. Pass the main pile only to the single methods (``pile_members``);
+``measure_pile`` does that itself. Arithmetic is SI; mm and degrees appear only in the output
+records (``PileMeasurement``, ``AngleEstimate``, ``PileProfile``).
+
+Cost: a few vectorised passes per sector/bin offset and per view; about 0.02 s for a pile of
+2500 spheres (8 sectors, 8 views).
 """
 
 from __future__ import annotations
@@ -93,7 +107,7 @@ class FlankLine:
     In the view plane, u is the horizontal coordinate along (-sin a, cos a, 0) from the axis,
     a = ``azimuth_deg`` the viewing direction; the line is z = intercept_m + slope * u over
     u_start_m <= u <= u_end_m (absolute z, m). ``side`` is "left" (u below the apex) or "right";
-    the flank runs from ``apex_u_m`` to ``toe_u_m``.
+    the flank runs from ``crest_u_m`` (the shoulder of the top, or the apex) to ``toe_u_m``.
     """
 
     view_index: int
@@ -104,7 +118,7 @@ class FlankLine:
     u_start_m: float
     u_end_m: float
     angle_deg: float
-    apex_u_m: float
+    crest_u_m: float
     toe_u_m: float
 
 
@@ -493,28 +507,38 @@ def silhouette_outline(sphere_pos, sphere_radius, azimuth_deg: float, axis_xy=(0
 
 
 def _fit_flanks(u: np.ndarray, h: np.ndarray, window: tuple[float, float], min_width: float):
-    """Apex u and the (a, b, u_start, u_end, toe) fits of the left and right flanks (or None)."""
+    """Apex u and the (a, b, u_start, u_end, crest, toe) fits of the left and right flanks.
+
+    A flank runs from its crest to its toe: the crest is the outermost outline point on that
+    side within 10 % of the top height (the shoulder of a flat or rounded top; next to the
+    apex on a sharp cone), the toe the outermost covered u. If crest-to-toe is narrower than
+    ``min_width`` (a flat heap is all "top"), the flank is taken from the apex instead. A fit
+    that cannot be made is None.
+    """
     covered = np.isfinite(h)
     if covered.sum() < 2 * _MIN_FLANK_POINTS:
         return float("nan"), [None, None]
     top = np.nanmax(h)
-    apex = float(np.median(u[covered & (h >= 0.9 * top)]))
+    near_top = covered & (h >= 0.9 * top)
+    apex = float(np.median(u[near_top]))
     u_cov = u[covered]
-    fits: list[tuple[float, float, float, float, float] | None] = []
-    for toe in (float(u_cov.min()), float(u_cov.max())):
-        extent = abs(apex - toe)
+    shoulders = (float(u[near_top].min()), float(u[near_top].max()))
+    fits: list[tuple[float, float, float, float, float, float] | None] = []
+    for toe, shoulder in zip((float(u_cov.min()), float(u_cov.max())), shoulders, strict=True):
+        crest = shoulder if abs(toe - shoulder) >= min_width else apex
+        extent = abs(toe - crest)
         if extent < min_width:
             fits.append(None)
             continue
-        sign = np.sign(toe - apex)
-        a_lo, a_hi = apex + sign * window[0] * extent, apex + sign * window[1] * extent
+        sign = np.sign(toe - crest)
+        a_lo, a_hi = crest + sign * window[0] * extent, crest + sign * window[1] * extent
         u_start, u_end = min(a_lo, a_hi), max(a_lo, a_hi)
         use = covered & (u >= u_start) & (u <= u_end)
         if use.sum() < _MIN_FLANK_POINTS:
             fits.append(None)
             continue
         a, b = _line_fit(u[use], h[use])
-        fits.append(None if not np.isfinite(b) else (a, b, u_start, u_end, toe))
+        fits.append(None if not np.isfinite(b) else (a, b, u_start, u_end, crest, toe))
     return apex, fits
 
 
@@ -549,12 +573,12 @@ def silhouette_angle(sphere_pos, sphere_radius, axis_xy=(0.0, 0.0), plate_z: flo
         for side_index, (side, fit) in enumerate(zip(("left", "right"), fits, strict=True)):
             if fit is None:
                 continue
-            a, b, u_start, u_end, toe = fit
+            a, b, u_start, u_end, crest, toe = fit
             angle = float(np.degrees(np.arctan(abs(b))))
             per_view[v, side_index] = angle
             flanks.append(FlankLine(view_index=v, azimuth_deg=float(az), side=side, slope=b,
                                     intercept_m=a + plate_z, u_start_m=u_start, u_end_m=u_end,
-                                    angle_deg=angle, apex_u_m=apex, toe_u_m=toe))
+                                    angle_deg=angle, crest_u_m=crest, toe_u_m=toe))
     return SilhouetteResult(_estimate("silhouette", per_view.ravel()), azimuths, per_view,
                             apex_u, flanks)
 
