@@ -47,8 +47,9 @@ class StackingResult(BaseModel):
     """The outcome of one stacking-angle (cylinder-lifting) simulation and how it was made."""
 
     kind: str = "stacking_angle"
-    angle_deg: float  # headline angle: the surface method's mean
+    angle_deg: float  # headline angle: the mean of the method named by angle_method
     angle_sd_deg: float
+    angle_method: str  # "silhouette" (as the lab's side photo) or "surface"
     surface: AngleEstimate
     silhouette: AngleEstimate
     height_ratio_angle_deg: float  # atan(2H/D), a sanity bound
@@ -57,6 +58,7 @@ class StackingResult(BaseModel):
     profile: PileProfile
     n_generated: int  # clumps the factory made
     n_in_pile: int
+    n_loose: int  # on the plate but not part of the pile (rolled away)
     n_removed: int  # left the plate and were deleted
     n_spilled: int  # outside the cylinder when the fill ended
     stages: list[StageRecord]

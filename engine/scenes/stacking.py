@@ -57,6 +57,9 @@ class StackingSettings:
     final_settle_cap: float = 2.0
     min_stage_time: float = 0.1  # s, a settle stage lasts at least this long
     template: str = "nut"
+    # which measurement is the headline angle_deg: "silhouette" (default: the target 39.59 deg
+    # was measured on a side photo, and the silhouette is what that photo shows) or "surface"
+    angle_method: str = "silhouette"
     n_sectors: int = 8
     n_views: int = 8
 
@@ -79,6 +82,8 @@ class StackingSettings:
         need("max_particles", 1 <= self.max_particles <= 5000, "[1, 5000]")
         need("settle_speed", 1e-5 <= self.settle_speed <= 1.0, "[1e-5, 1] m/s")
         need("landed_speed", 1e-5 <= self.landed_speed <= 1.0, "[1e-5, 1] m/s")
+        need("angle_method", self.angle_method in ("silhouette", "surface"),
+             "{silhouette, surface}")
         need("n_sectors", 8 <= self.n_sectors <= 72, "[8, 72]")
         need("n_views", 4 <= self.n_views <= 72, "[4, 72]")
         for cap in ("fill_cap", "settle_cap", "final_settle_cap"):
@@ -88,10 +93,11 @@ class StackingSettings:
 
 
 PRESETS: dict[str, dict[str, object]] = {
-    # the study's full setup: 80 x 150 mm cylinder filled to the rim (about 170-200 nuts)
+    # the study's full setup: 80 x 150 mm cylinder filled to the rim (about 130 nuts fit
+    # without a heap above the rim at the packing this law gives, 0.41)
     "paper": {},
-    # a smaller pile that still forms a cone: a 80 x 70 mm cylinder, about 80 nuts
-    "quick": {"cylinder_height_mm": 70.0, "plate_radius_mm": 200.0, "final_settle_cap": 1.0,
+    # a smaller pile that still forms a cone: a 80 x 120 mm cylinder, about 105 nuts
+    "quick": {"cylinder_height_mm": 120.0, "plate_radius_mm": 200.0, "final_settle_cap": 1.0,
               "settle_cap": 1.0},
 }
 
@@ -340,9 +346,11 @@ def run_stacking(
     meas = measure_pile(sp, sr, sb, axis_xy=(0.0, 0.0), plate_z=0.0,
                         n_sectors=settings.n_sectors, n_views=settings.n_views)
     wall = time.perf_counter() - t_start
+    headline = meas.silhouette if settings.angle_method == "silhouette" else meas.surface
     result = StackingResult(
-        angle_deg=meas.surface.mean_deg,
-        angle_sd_deg=meas.surface.sd_deg,
+        angle_deg=headline.mean_deg,
+        angle_sd_deg=headline.sd_deg,
+        angle_method=settings.angle_method,
         surface=meas.surface,
         silhouette=meas.silhouette,
         height_ratio_angle_deg=meas.height_ratio_angle_deg,
@@ -351,6 +359,7 @@ def run_stacking(
         profile=meas.profile,
         n_generated=generated,
         n_in_pile=meas.n_in_pile,
+        n_loose=int(on_plate.size) - meas.n_in_pile,
         n_removed=clock.removed,
         n_spilled=n_spilled,
         stages=stages,
