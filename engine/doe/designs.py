@@ -37,7 +37,12 @@ from engine.doe.factors import (
     natural_matrix,
     require_engine_names,
 )
-from engine.params import DEFAULT_PARAMETERS, PARAMETER_SPECS, validate_parameters
+from engine.params import (
+    DEFAULT_PARAMETERS,
+    PARAMETER_SPECS,
+    ParameterError,
+    validate_parameters,
+)
 
 DESIGN_KINDS = (
     "plackett-burman",
@@ -326,8 +331,14 @@ def _finish(
     nat = design.natural
     for j, f in enumerate(factors):
         spec = PARAMETER_SPECS[f.name]
-        for v in (nat[:, j].min(), nat[:, j].max()):
-            spec.check(_clean(v))
+        for v in (_clean(nat[:, j].min()), _clean(nat[:, j].max())):
+            if not spec.low <= v <= spec.high:
+                hint = " (axial points lie beyond low/high)" if kind == "central-composite" else ""
+                raise ParameterError(
+                    f.name,
+                    f"design level {v:g}{hint} outside the allowed range "
+                    f"[{spec.low:g}, {spec.high:g}]",
+                )
     return design
 
 
