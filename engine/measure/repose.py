@@ -30,18 +30,18 @@ Methods (physics.md "Angle of repose"; study.md section 2 for how the lab measur
     What a side photo sees (the lab's CAD measurement): for view azimuths spread over 180 deg
     (default 8) the spheres are projected on the vertical plane of the view; the upper outline
     at horizontal coordinate u is max_s z_s + sqrt(r_s^2 - (u - u_s)^2), on a grid of spacing
-    ``du`` (default mean radius / 8). The apex is the median u of outline points within 10 % of
-    the top. Each flank runs from its crest, the outermost outline point on its side within
-    10 % of the top height (so a flat or rounded top is not taken for flank; on a sharp cone
-    the crest is next to the apex), to the outermost covered u (the toe); the straight line is
-    fitted to outline points between 15 % and 85 % of the flank's *horizontal* extent measured
-    from the crest. A heap whose crest-to-toe width is under 3 particle sizes (a flat layer is
-    all "top") takes its flanks from the apex instead. The horizontal window is
+    ``du`` (default mean radius / 8). The apex (reported) is the median u of outline points
+    within 10 % of the top height. Each flank runs from its crest, the outermost outline point
+    on its side within 10 % of the top height (so a flat or rounded top is not taken for flank;
+    on a sharp cone the crest is next to the apex), to the outermost covered u (the toe); the
+    straight line is fitted to outline points between 15 % and 85 % of the flank's *horizontal*
+    extent measured from the crest. A heap whose crest-to-toe width is under 3 particle sizes (a
+    flat layer is all "top") takes its flanks from the apex instead. The horizontal window is
     chosen over a height window because it stays correct for low piles: a flat layer's outline
     is flat over its whole width, and a height window would fit the round end of its last
-    sphere. Angle = atan|slope| per flank; mean and sample sd over all flanks of all views.
-    The outline is the upper envelope over the pile's whole depth, as on a photo, so grain
-    roughness biases it low too, somewhat less than the surface method (-0.3 deg at +-0.3 r).
+    sphere. Angle = atan|slope| per flank; mean and sample sd over all flanks of all views. The
+    outline is the upper envelope over the pile's whole depth, as on a photo, so grain roughness
+    biases it low too, somewhat less than the surface method (-0.3 deg at +-0.3 r).
 ``height_ratio_angle``
     atan(2H / D), H the pile height above the plate (top of the highest pile sphere), D twice the
     base radius: a sanity bound, exact for an ideal cone.
@@ -550,8 +550,9 @@ def silhouette_angle(sphere_pos, sphere_radius, axis_xy=(0.0, 0.0), plate_z: flo
 
     Views at azimuths k * 180 / n_views deg (k = 0 .. n_views-1; 180 deg on is the mirror
     image). Pass the pile's spheres only. ``window``: fitted part of each flank as fractions of
-    its horizontal extent from the apex. ``particle_size`` m (default 2 x mean radius): a flank
-    narrower than 3 particle sizes is not fitted. NaN with n = 0 for empty or tiny piles.
+    its horizontal extent from the crest (module docstring). ``particle_size`` m (default
+    2 x mean radius): a flank narrower than 3 particle sizes is not fitted. NaN with n = 0 for
+    empty or tiny piles.
     """
     if int(n_views) < 1:
         raise ValueError(f"n_views must be >= 1, got {n_views}")
