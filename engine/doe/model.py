@@ -575,11 +575,14 @@ class FittedModel:
 
 
 def _fmt_coef(x: float, digits: int, significant: bool) -> str:
+    from engine.doe.render import round_decimal
+
     if significant:
         return f"{x:.{digits}g}"
     if x != 0 and abs(x) < 10 ** (-(digits - 1)):
-        return f"{x:.{digits}g}"  # small coefficients keep two significant figures (-0.032)
-    return f"{x:.{digits}f}"
+        # small coefficients keep two significant figures (-0.032), as Design-Expert prints
+        return round_decimal(x, significant=digits)
+    return round_decimal(x, decimals=digits)
 
 
 def _join_equation(

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 
 from engine.doe.errors import DoeError
 from engine.doe.model import FittedModel
-from engine.doe.terms import Term, contains, model_terms, term_name
+from engine.doe.terms import Term, contains, model_terms, sort_terms, term_name
 
 
 def refit(model: FittedModel, terms: Sequence[str | Term], model_name: str | None = None
@@ -90,7 +90,7 @@ def select_terms(
             for parent in _parents(t):
                 if parent not in chosen and parent not in added:
                     added.append(parent)
-    out = refit(model, [*chosen, *added], "Custom")
+    out = refit(model, sort_terms([*chosen, *added]), "Custom")
     for t in added:
         out.history.append({"action": "added for hierarchy", "term": term_name(t), "p": None})
     return out

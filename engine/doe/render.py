@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from decimal import ROUND_HALF_EVEN, Decimal
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -15,13 +16,36 @@ if TYPE_CHECKING:
     from engine.doe.model import AnovaRow, FittedModel
 
 
+def round_decimal(x: float, decimals: int | None = None, significant: int | None = None) -> str:
+    """``x`` rounded half-to-even after removing binary noise, as a string.
+
+    The value is first cut to 10 significant digits, so that a coefficient that is exactly a
+    tie in decimal (Box-Behnken coefficients are averages of 4 or 8 runs: 2.285, 0.0325)
+    prints the same whatever the run order; ties then go to the even digit (2.285 -> 2.28,
+    as the study prints). Give ``decimals`` or ``significant``.
+    """
+    d = Decimal(f"{float(x):.10g}")
+    if significant is not None:
+        if d == 0:
+            return "0"
+        exp = d.adjusted() - significant + 1
+        q = d.quantize(Decimal(1).scaleb(exp), rounding=ROUND_HALF_EVEN)
+        return format(q, "f")
+    assert decimals is not None
+    q = d.quantize(Decimal(1).scaleb(-decimals), rounding=ROUND_HALF_EVEN)
+    out = format(q, "f")
+    return "0" + out[2:] if out.startswith("-0") and q == 0 else out
+
+
 def fmt(x: float | None, digits: int = 2) -> str:
-    """Fixed decimals, or two significant figures for values below 10^-digits."""
+    """Fixed decimals; two significant figures below 5 * 10^-digits (0.0042, 0.016)."""
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
         return ""
-    if x != 0 and abs(x) < 10 ** (-digits) * 5:
+    if x != 0 and abs(x) < 1e-4:
         return f"{x:.2g}"
-    return f"{x:.{digits}f}"
+    if x != 0 and abs(x) < 10 ** (-digits) * 5:
+        return round_decimal(x, significant=2)
+    return round_decimal(x, decimals=digits)
 
 
 def fmt_p(p: float | None) -> str:
