@@ -44,7 +44,7 @@ def create_app(settings: Settings | None = None, coordinator: bool = True) -> Fa
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         db.create_all()
         settings.files_dir.mkdir(parents=True, exist_ok=True)
-        coord = Coordinator(db) if coordinator else None
+        coord = Coordinator(db, settings) if coordinator else None
         if coord is not None:
             coord.start()
         try:

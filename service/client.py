@@ -25,6 +25,7 @@ from pydantic import BaseModel
 
 from engine.result import StackingResult
 from service import schemas as s
+from service import study_schemas as ss
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -223,6 +224,163 @@ class Client:
                          f"{len(ids)} job(s)", progress, timeout, poll)
         return list(out)
 
+    # -- studies ---------------------------------------------------------------------------
+    def create_study(self, body: ss.StudyCreate | Mapping[str, Any],
+                     idempotency_key: str | None = None) -> ss.StudyPublic:
+        """Queue a design (``StudyCreate`` or the same as a dict)."""
+        data = body.model_dump(mode="json") if isinstance(body, BaseModel) else dict(body)
+        return self._post("/studies", ss.StudyPublic, data, idempotency_key)
+
+    def list_studies(self, calibration_id: int | None = None) -> ss.StudiesPublic:
+        return self._get("/studies", ss.StudiesPublic, calibration_id=calibration_id)
+
+    def get_study(self, study_id: int) -> ss.StudyPublic:
+        return self._get(f"/studies/{study_id}", ss.StudyPublic)
+
+    def study_runs(self, study_id: int, response: str = "angle_deg") -> ss.StudyRunsPublic:
+        return self._get(f"/studies/{study_id}/runs", ss.StudyRunsPublic, response=response)
+
+    def study_rows(self, study_id: int) -> list[dict[str, Any]]:
+        """The run sheet as flat rows (run, std, factor values, seed, status, angle)."""
+        return [{"run": r.run_order, "std": r.std_order, **r.factors, "seed": r.seed,
+                 "status": r.status, "angle_deg": r.angle_deg}
+                for r in self.study_runs(study_id).data]
+
+    def study_screening(self, study_id: int, alpha: float = 0.05,
+                        method: str = "auto") -> ss.AnalysisPublic:
+        return self._get(f"/studies/{study_id}/screening", ss.AnalysisPublic, alpha=alpha,
+                         method=method)
+
+    def study_analysis(self, study_id: int, model: str = "quadratic", reduce: str = "none",
+                       alpha: float = 0.05, hierarchy: bool = True) -> ss.AnalysisPublic:
+        return self._get(f"/studies/{study_id}/analysis", ss.AnalysisPublic, model=model,
+                         reduce=reduce, alpha=alpha, hierarchy=hierarchy)
+
+    def study_ascent(self, study_id: int, target: float) -> ss.AnalysisPublic:
+        return self._get(f"/studies/{study_id}/ascent", ss.AnalysisPublic, target=target)
+
+    def study_optimum(self, study_id: int, target: float, model: str = "quadratic",
+                      reduce: str = "none", alpha: float = 0.05,
+                      reference: str | None = None) -> ss.AnalysisPublic:
+        return self._get(f"/studies/{study_id}/optimum", ss.AnalysisPublic, target=target,
+                         model=model, reduce=reduce, alpha=alpha, reference=reference)
+
+    def create_confirmation(self, study_id: int,
+                            body: ss.ConfirmationCreate | Mapping[str, Any]
+                            ) -> ss.ConfirmationPublic:
+        data = body.model_dump(mode="json") if isinstance(body, BaseModel) else dict(body)
+        return self._post(f"/studies/{study_id}/confirmations", ss.ConfirmationPublic, data)
+
+    def get_confirmation(self, study_id: int, confirmation_id: int) -> ss.ConfirmationPublic:
+        return self._get(f"/studies/{study_id}/confirmations/{confirmation_id}",
+                         ss.ConfirmationPublic)
+
+    def study_plot(self, study_id: int, kind: str, **params: Any) -> bytes:
+        """PNG bytes of a study plot (``kind`` as ``engine.doe.plots.PLOT_KINDS``)."""
+        return self._bytes(f"/studies/{study_id}/plots/{kind}.png", **params)
+
+    def cancel_study(self, study_id: int) -> ss.StudyPublic:
+        return self._post(f"/studies/{study_id}/cancel", ss.StudyPublic)
+
+    def retry_study(self, study_id: int) -> ss.StudyPublic:
+        return self._post(f"/studies/{study_id}/retry", ss.StudyPublic)
+
+    def wait_study(self, study_id: int, progress: bool = True, timeout: float | None = None,
+                   poll: float = 1.0) -> ss.StudyPublic:
+        """Block until every run of the study finished (a tqdm bar meanwhile)."""
+        def jobs() -> list[s.JobPublic]:
+            ids = [r.job_id for r in self.study_runs(study_id).data]
+            running = {j.id: j for j in self.list_jobs(status="running", limit=1000).data}
+            out = []
+            for r in self.study_runs(study_id).data:
+                out.append(running.get(r.job_id) or _job_stub(r.job_id, r.status))
+            return out if ids else []
+
+        self._wait(jobs, lambda js: js, f"study {study_id}", progress, timeout, poll)
+        return self.get_study(study_id)
+
+    # -- calibrations ----------------------------------------------------------------------
+    def create_calibration(self, body: ss.CalibrationCreate | Mapping[str, Any] | None = None,
+                           idempotency_key: str | None = None) -> ss.CalibrationPublic:
+        data = (body.model_dump(mode="json") if isinstance(body, BaseModel)
+                else dict(body or {}))
+        return self._post("/calibrations", ss.CalibrationPublic, data, idempotency_key)
+
+    def list_calibrations(self) -> ss.CalibrationsPublic:
+        return self._get("/calibrations", ss.CalibrationsPublic)
+
+    def get_calibration(self, calibration_id: int) -> ss.CalibrationPublic:
+        return self._get(f"/calibrations/{calibration_id}", ss.CalibrationPublic)
+
+    def calibration_decisions(self, calibration_id: int) -> list[ss.DecisionPublic]:
+        r = self.request("GET", f"/calibrations/{calibration_id}/decisions")
+        return [ss.DecisionPublic.model_validate(d) for d in r.json()]
+
+    def override_decision(self, calibration_id: int, stage: str, value: Mapping[str, Any],
+                          note: str = "") -> ss.DecisionPublic:
+        """Replace a decision (``screening``, ``steepest_ascent``, ``box_behnken``,
+        ``optimum``); the calibration continues from it."""
+        return self._post(f"/calibrations/{calibration_id}/decisions/{stage}",
+                          ss.DecisionPublic, {"value": dict(value), "note": note})
+
+    def continue_calibration(self, calibration_id: int) -> ss.CalibrationPublic:
+        return self._post(f"/calibrations/{calibration_id}/continue", ss.CalibrationPublic)
+
+    def cancel_calibration(self, calibration_id: int) -> ss.CalibrationPublic:
+        return self._post(f"/calibrations/{calibration_id}/cancel", ss.CalibrationPublic)
+
+    def calibration_report(self, calibration_id: int) -> ss.CalibrationReport:
+        return self._get(f"/calibrations/{calibration_id}/report", ss.CalibrationReport)
+
+    def wait_calibration(self, calibration_id: int, progress: bool = True,
+                         timeout: float | None = None, poll: float = 1.0,
+                         on_stage: Callable[[ss.CalibrationPublic], None] | None = None
+                         ) -> ss.CalibrationPublic:
+        """Block until the calibration succeeded, failed, paused or was cancelled; one tqdm
+        bar per stage; ``on_stage`` is called whenever the stage changes."""
+        from tqdm.auto import tqdm
+
+        deadline = None if timeout is None else time.monotonic() + timeout
+        bar, stage = None, None
+        try:
+            while True:
+                cal = self.get_calibration(calibration_id)
+                if cal.stage != stage:
+                    if bar is not None:
+                        bar.close()
+                        bar = None
+                    if stage is not None and on_stage is not None:
+                        on_stage(cal)
+                    stage = cal.stage
+                counts = cal.progress.get(cal.stage if cal.stage != "optimum" else "", {})
+                if progress and counts.get("total"):
+                    if bar is None:
+                        bar = tqdm(total=counts["total"], desc=cal.stage, unit="run")
+                    running = [j for j in self.list_jobs(status="running", limit=100).data
+                               if j.progress is not None]
+                    done = sum(counts.get(k, 0) for k in FINISHED)
+                    frac = sum(j.progress.fraction for j in running if j.progress)
+                    bar.n = round(min(done + frac, counts["total"]), 2)
+                    bar.set_postfix_str(progress_text(running), refresh=False)
+                    bar.refresh()
+                if cal.status != "running":
+                    if on_stage is not None and stage == cal.stage:
+                        on_stage(cal)
+                    return cal
+                if deadline is not None and time.monotonic() > deadline:
+                    raise TimeoutError(f"calibration {calibration_id} not finished")
+                time.sleep(poll)
+        finally:
+            if bar is not None:
+                bar.close()
+
+    # -- stateless analysis ----------------------------------------------------------------
+    def analyse_table(self, body: ss.TableAnalysisRequest | Mapping[str, Any]
+                      ) -> ss.TableAnalysisPublic:
+        """Analyse a design table run elsewhere (e.g. EDEM); nothing is stored."""
+        data = body.model_dump(mode="json") if isinstance(body, BaseModel) else dict(body)
+        return self._post("/analysis", ss.TableAnalysisPublic, data)
+
     # -- waiting ---------------------------------------------------------------------------
     def _wait(self, fetch: Callable[[], Any], jobs_of: Callable[[Any], list[s.JobPublic]],
               label: str, progress: bool, timeout: float | None, poll: float,
@@ -257,6 +415,16 @@ class Client:
     @staticmethod
     def new_idempotency_key() -> str:
         return uuid.uuid4().hex
+
+
+def _job_stub(job_id: int, status: str) -> s.JobPublic:
+    from datetime import UTC, datetime
+
+    return s.JobPublic(id=job_id, kind="stacking_angle", status=status,  # type: ignore[arg-type]
+                       attempts=0, max_attempts=0, lease_owner=None, lease_expires_at=None,
+                       progress=None, error=None, result_id=None, reused=False, worker_id=None,
+                       simulation_id=None, created_at=datetime.now(UTC), started_at=None,
+                       finished_at=None)
 
 
 def job_progress(jobs: list[s.JobPublic]) -> float:

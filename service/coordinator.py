@@ -11,14 +11,16 @@ import logging
 import threading
 
 from service import queue
+from service.config import Settings
 from service.db import Database
 
 log = logging.getLogger("demcal.coordinator")
 
 
 class Coordinator:
-    def __init__(self, db: Database, interval: float = 1.0):
+    def __init__(self, db: Database, settings: Settings, interval: float = 1.0):
         self.db = db
+        self.settings = settings
         self.interval = interval
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -40,7 +42,7 @@ class Coordinator:
             log.info("leases expired: requeued %s, failed %s", requeued, failed)
         from service.workflow import advance_all
 
-        advance_all(self.db)
+        advance_all(self.db, self.settings)
 
     def _loop(self) -> None:
         while not self._stop.wait(self.interval):

@@ -164,6 +164,7 @@ class Confirmation(Base):
     point: Mapped[dict[str, Any]] = mapped_column(JSON)  # natural units, factor name -> value
     target: Mapped[float | None] = mapped_column(Float, nullable=True)
     request: Mapped[dict[str, Any]] = mapped_column(JSON)  # model / terms / alpha used
+    superseded: Mapped[bool] = mapped_column(Boolean, default=False)
     created_at: Mapped[float] = mapped_column(Float, default=now)
 
 

@@ -1,5 +1,19 @@
-"""analysis (being written)."""
+"""Stateless analysis of a table a user brings (e.g. a design run in EDEM)."""
+
+from __future__ import annotations
 
 from fastapi import APIRouter
 
+from service.analysis import analyse_table
+from service.study_schemas import AnalysisPublic, TableAnalysisPublic, TableAnalysisRequest
+
 router = APIRouter(tags=["analysis"])
+
+
+@router.post("/analysis", response_model=TableAnalysisPublic)
+def analyse_design_table(body: TableAnalysisRequest) -> TableAnalysisPublic:
+    """Screening or regression/ANOVA (with optional reduction and optimum for ``target``) of
+    the rows given; nothing is stored, so no token is needed."""
+    out = analyse_table(body)
+    return TableAnalysisPublic(analysis=AnalysisPublic(**out["analysis"]),
+                               optimum=out.get("optimum"), optimum_text=out.get("optimum_text"))

@@ -1,0 +1,149 @@
+"""The statistics of stored studies: thin calls into ``engine.doe`` on the stored results.
+
+Nothing statistical is computed here; this module only gathers the responses, calls the
+statistics package and returns its records (``to_dict()``) with its text reports (``to_text()``).
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Mapping
+from typing import Any
+
+from sqlalchemy.orm import Session
+
+from engine.doe.ascent import AscentChoice, AscentPlan, nearest_step
+from engine.doe.confirm import Confirmation, confirm
+from engine.doe.errors import DoeError
+from engine.doe.factors import Factor, as_factors, coded_matrix
+from engine.doe.model import FittedModel, fit_model
+from engine.doe.optimise import TargetOptimum, optimise_to_target
+from engine.doe.reduce import reduce_backward
+from engine.doe.screening import ScreeningResult, screening_analysis
+from service.models import Study
+from service.parameters import get_set
+from service.studies import design_with_response, path_plan, responses_or_409, run_rows
+from service.study_schemas import ModelChoice, TableAnalysisRequest
+
+
+def screening_of(session: Session, study: Study, alpha: float = 0.05, method: str = "auto",
+                 response: str = "angle_deg") -> ScreeningResult:
+    """Main-effects screening of a two-level study."""
+    return screening_analysis(design_with_response(session, study, response), "angle",
+                              alpha=alpha, method=method)
+
+
+def fit_of(session: Session, study: Study,
+           choice: ModelChoice) -> tuple[FittedModel, FittedModel]:
+    """(full model, model after the requested reduction) of a study's design."""
+    design = design_with_response(session, study, choice.response)
+    full = fit_model(design, "angle", _model_spec(choice.model), alpha=choice.alpha,
+                     ss_type=choice.ss_type)
+    final = full
+    if choice.reduce == "backward":
+        final = reduce_backward(full, alpha=choice.alpha, hierarchy=choice.hierarchy)
+    return full, final
+
+
+def _model_spec(model: str) -> str | list[str]:
+    named = {"mean", "linear", "2fi", "quadratic", "cubic"}
+    if model.strip().lower() in named:
+        return model.strip().lower()
+    return [t.strip() for t in model.split(",") if t.strip()]
+
+
+def ascent_of(session: Session, study: Study, target: float,
+              response: str = "angle_deg") -> tuple[AscentPlan, list[float], AscentChoice]:
+    """The path, its measured responses and the step nearest ``target``."""
+    plan = path_plan(study)
+    y = responses_or_409(run_rows(session, study, response=response))
+    return plan, y, nearest_step(plan, y, target)
+
+
+def reference_point(session: Session, ref: str | Mapping[str, float] | None
+                    ) -> dict[str, float] | None:
+    """A tie-break point: a parameter-set reference or natural values (None: design centre)."""
+    if ref is None:
+        return None
+    if isinstance(ref, str):
+        return dict(get_set(session, ref).values)
+    return {k: float(v) for k, v in ref.items()}
+
+
+def optimum_of(model: FittedModel, target: float, reference: Mapping[str, float] | None = None,
+               n_samples: int = 400) -> TargetOptimum:
+    """The settings inside the design region predicted to hit ``target`` (chosen by rule)."""
+    if reference is not None and model.factors is not None:
+        reference = {f.name: reference[f.name] for f in model.factors if f.name in reference}
+        if len(reference) != model.k:
+            reference = None
+    return optimise_to_target(model, target, reference=reference, n_samples=n_samples)
+
+
+def confirmation_of(model: FittedModel, point: Mapping[str, float],
+                    observations: list[float], target: float | None,
+                    alpha: float = 0.05) -> Confirmation:
+    """Prediction interval of the mean of the replicate runs and the verdict."""
+    return confirm(model, dict(point), observations, target=target, alpha=alpha)
+
+
+def analysis_record(kind: str, obj: Any, full: FittedModel | None = None) -> dict[str, Any]:
+    """``{"kind", "result", "text", "full", "full_text"}`` for an ``engine.doe`` object."""
+    out: dict[str, Any] = {"kind": kind, "result": obj.to_dict(), "text": obj.to_text()}
+    if full is not None and full is not obj:
+        out["full"], out["full_text"] = full.to_dict(), full.to_text()
+    return out
+
+
+def analyse_table(req: TableAnalysisRequest) -> dict[str, Any]:
+    """Stateless analysis of a user's table (factor columns + response), e.g. runs from EDEM."""
+    factors = as_factors([Factor(f.name, f.low, f.high) for f in req.factors])
+    names = [f.name for f in factors]
+    for i, row in enumerate(req.rows):
+        for n in [*names, req.response]:
+            if n not in row:
+                raise DoeError(f"rows[{i}]", f"row {i + 1} lacks column {n!r}")
+    values = [[float(r[n]) for n in names] for r in req.rows]
+    coded = values if req.coded else coded_matrix(factors, values)
+    y = [float(r[req.response]) for r in req.rows]
+    out: dict[str, Any] = {}
+    if req.analysis == "screening":
+        res = screening_analysis(coded, y, alpha=req.alpha, factor_names=names)
+        res.factors = factors
+        out["analysis"] = analysis_record("screening", res)
+        return out
+    full = fit_model(coded, y, _model_spec(req.model), factors=factors, response=req.response,
+                     alpha=req.alpha, ss_type=req.ss_type)
+    final = reduce_backward(full, alpha=req.alpha, hierarchy=req.hierarchy) \
+        if req.reduce == "backward" else full
+    out["analysis"] = analysis_record("model", final, full)
+    if req.target is not None:
+        opt = optimum_of(final, req.target, req.reference)
+        out["optimum"], out["optimum_text"] = opt.to_dict(), opt.to_text()
+    return out
+
+
+# -- plots -------------------------------------------------------------------------------
+def plot_png(kind: str, **kw: Any) -> bytes:
+    """A PNG from ``engine.doe.plots`` (headless matplotlib; kinds in ``PLOT_KINDS``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from engine.doe import plots
+
+    fig = plots.plot_figure(kind, **kw)
+    try:
+        buf = io.BytesIO()
+        fig.tight_layout()
+        fig.savefig(buf, format="png")
+        return buf.getvalue()
+    finally:
+        plt.close(fig)
+
+
+def plot_kinds() -> tuple[str, ...]:
+    from engine.doe.plots import PLOT_KINDS
+
+    return tuple(PLOT_KINDS)

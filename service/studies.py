@@ -1,0 +1,336 @@
+"""Studies: expanding a design request into queued runs, and reading the runs back as a design
+with its responses for the statistics (``engine.doe``; no statistics are computed here)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from engine.doe.ascent import AscentPlan, steepest_ascent
+from engine.doe.designs import (
+    Design,
+    box_behnken,
+    central_composite,
+    fractional_factorial,
+    full_factorial,
+    latin_hypercube,
+    plackett_burman,
+)
+from engine.doe.errors import DoeError
+from engine.doe.factors import Factor, as_factors, coded_matrix
+from engine.params import ParameterError, validate_parameters
+from service.config import Settings
+from service.errors import Conflict, InvalidInput, NotFound
+from service.models import Job, Result, Study, StudyRun
+from service.parameters import resolve
+from service.study_schemas import FactorIn, StudyCreate, StudyPublic, StudyRunPublic
+from service.submit import resolve_model, submit_stacking
+from service.views import aggregate_status
+
+RESPONSE_FIELDS = {
+    "angle_deg": ("angle_deg",),
+    "silhouette_deg": ("silhouette", "mean_deg"),
+    "height_ratio_angle_deg": ("height_ratio_angle_deg",),
+}
+
+
+@dataclass
+class PlannedRun:
+    std_order: int
+    coded: dict[str, float]
+    factors: dict[str, float]
+    parameters: dict[str, float]
+
+
+def _factors(items: Sequence[FactorIn]) -> list[Factor]:
+    return as_factors([Factor(f.name, f.low, f.high) for f in items])
+
+
+def _base_values(session: Session, body: StudyCreate | Any) -> dict[str, float]:
+    _, values = resolve(session, body.parameter_set, body.fixed, field="fixed")
+    return values
+
+
+def _from_design(design: Design) -> list[PlannedRun]:
+    runs = []
+    params = design.parameter_sets()
+    for i, natural in enumerate(design.runs()):
+        coded = {f.name: float(design.coded[i, j]) for j, f in enumerate(design.factors)}
+        runs.append(PlannedRun(int(design.std_order[i]), coded, natural, params[i]))
+    return runs
+
+
+def plan_study(session: Session, body: StudyCreate) -> tuple[list[PlannedRun], dict[str, Any]]:
+    """The runs of a design request (run order) and the design record; nothing is written.
+
+    Raises ``DoeError``/``ParameterError``/``InvalidInput`` (422) on bad requests.
+    """
+    base = _base_values(session, body)
+    if body.design == "steepest-ascent":
+        return _plan_path(session, body, base)
+    factors = _factors(body.factors)
+    fixed = {k: v for k, v in base.items() if k not in {f.name for f in factors}}
+    common: dict[str, Any] = {"seed": body.design_seed, "fixed": fixed,
+                              "replicates": body.replicates}
+    kind = body.design
+    if kind == "plackett-burman":
+        design = plackett_burman(factors, n_runs=body.n_runs or 12, **common)
+    elif kind == "box-behnken":
+        design = box_behnken(factors, center=5 if body.center is None else body.center, **common)
+    elif kind == "central-composite":
+        design = central_composite(factors, variant=body.variant, center=body.center, **common)
+    elif kind == "full-factorial":
+        design = full_factorial(factors, levels=body.levels, center=body.center or 0, **common)
+    elif kind == "fractional-factorial":
+        design = fractional_factorial(factors, fraction=body.fraction,
+                                      generators=body.generators, center=body.center or 0,
+                                      **common)
+    elif kind == "latin-hypercube":
+        if body.n_runs is None:
+            raise InvalidInput("n_runs", "a Latin hypercube needs n_runs")
+        design = latin_hypercube(factors, n_runs=body.n_runs,
+                                 **{**common, "seed": body.design_seed or 0})
+    elif kind == "table":
+        design = _table_design(factors, body.table, fixed, body.replicates)
+    else:  # pragma: no cover - the schema's Literal forbids it
+        raise InvalidInput("design", f"unknown design {kind!r}")
+    return _from_design(design), {"kind": "design", "design": design.to_dict()}
+
+
+def _table_design(factors: list[Factor], table: list[dict[str, float]] | None,
+                  fixed: dict[str, float], replicates: int) -> Design:
+    if not table:
+        raise InvalidInput("table", "a table design needs at least one row")
+    names = [f.name for f in factors]
+    rows = []
+    for i, row in enumerate(table):
+        missing = [n for n in names if n not in row]
+        if missing:
+            raise InvalidInput("table", f"row {i + 1} lacks {missing[0]}", loc=("table", str(i)))
+        extra = [n for n in row if n not in names]
+        if extra:
+            raise InvalidInput("table", f"row {i + 1}: {extra[0]} is not a factor",
+                               loc=("table", str(i)))
+        rows.append([float(row[n]) for n in names])
+    natural = np.tile(np.array(rows), (replicates, 1))
+    n = natural.shape[0]
+    return Design(kind="custom", factors=factors, coded=coded_matrix(factors, natural),
+                  std_order=np.arange(1, n + 1), run_order=np.arange(1, n + 1), fixed=fixed,
+                  info={"replicates": replicates, "source": "table"})
+
+
+def _plan_path(session: Session, body: StudyCreate,
+               base: dict[str, float]) -> tuple[list[PlannedRun], dict[str, Any]]:
+    path = body.path
+    if path is None:
+        raise InvalidInput("path", "a steepest-ascent study needs a path")
+    model = None
+    factors: list[Factor | str] | None = None
+    if path.from_study is not None:
+        source = get_study(session, path.from_study)
+        from service.analysis import screening_of
+
+        model = screening_of(session, source, alpha=path.alpha)
+    if body.factors:
+        factors = list(_factors(body.factors))
+    elif path.factors:
+        known = {f.name: f for f in (model.factors or [])} if model is not None else {}
+        factors = [known.get(n, n) for n in path.factors]
+    elif model is not None:
+        factors = list(model.significant_factors)
+        if not factors:
+            raise InvalidInput("path.factors", "the screening found no significant factor; "
+                               "name the path factors")
+    if not factors:
+        raise InvalidInput("path.factors", "name the path factors (or give from_study)")
+    names = [f.name if isinstance(f, Factor) else f for f in factors]
+    held = {k: v for k, v in base.items() if k not in names}
+    if model is not None:  # the screening's non-path factors sit at their centres (doe rule)
+        held = {k: v for k, v in held.items()
+                if k not in {f.name for f in model.factors or []}}
+    plan = steepest_ascent(factors, model, start=path.start, step_sizes=path.step_sizes,
+                           base_step=path.base_step, n_steps=path.n_steps,
+                           direction=path.direction, fixed=held)
+    return path_runs(plan), {"kind": "path", "plan": plan.to_dict()}
+
+
+def path_runs(plan: AscentPlan) -> list[PlannedRun]:
+    params = plan.parameter_sets()
+    return [PlannedRun(i + 1, {}, dict(pt), params[i]) for i, pt in enumerate(plan.points)]
+
+
+def create_study(session: Session, settings: Settings, body: StudyCreate, *,
+                 calibration_id: int | None = None, stage: str | None = None,
+                 idempotency_key: str | None = None, request_hash: str = "",
+                 planned: tuple[list[PlannedRun], dict[str, Any]] | None = None) -> Study:
+    """Plan the design, store the study and queue one job per run (caller's transaction)."""
+    resolve_model(body.model)
+    try:
+        runs, info = planned if planned is not None else plan_study(session, body)
+    except ParameterError as exc:
+        raise InvalidInput.from_parameter_error(exc, "factors") from None
+    base = _base_values(session, body)
+    study = Study(name=body.name, design=body.design, request=body.model_dump(mode="json"),
+                  design_info=info, base_parameters=base, preset=body.preset,
+                  calibration_id=calibration_id, stage=stage, idempotency_key=idempotency_key,
+                  request_hash=request_hash)
+    session.add(study)
+    session.flush()
+    add_runs(session, settings, study, runs, body.seed, force=body.force, model=body.model,
+             overrides=body.overrides)
+    return study
+
+
+def add_runs(session: Session, settings: Settings, study: Study, runs: Sequence[PlannedRun],
+             seed: int, *, force: bool = False, model: Mapping[str, Any] | None = None,
+             overrides: Mapping[str, Any] | None = None,
+             confirmation_id: int | None = None) -> list[StudyRun]:
+    """Queue ``runs`` (run order; run i gets seed + i - 1) as jobs of ``study``."""
+    out = []
+    for i, run in enumerate(runs):
+        s = seed + i
+        job = submit_stacking(session, settings, run.parameters, study.preset, s, force=force,
+                              model=model, overrides=overrides)
+        row = StudyRun(study_id=study.id, confirmation_id=confirmation_id, run_order=i + 1,
+                       std_order=run.std_order, coded=run.coded,
+                       parameters=run.parameters, seed=s, job_id=job.id)
+        session.add(row)
+        out.append(row)
+    session.flush()
+    return out
+
+
+def get_study(session: Session, study_id: int) -> Study:
+    study = session.get(Study, study_id)
+    if study is None:
+        raise NotFound("study", study_id)
+    return study
+
+
+def study_factors(study: Study) -> list[Factor]:
+    info = study.design_info
+    if info.get("kind") == "path":
+        return []
+    return [Factor.from_dict(f) for f in info["design"]["factors"]]
+
+
+def factor_names(study: Study) -> list[str]:
+    info = study.design_info
+    if info.get("kind") == "path":
+        return list(info["plan"]["factor_names"])
+    return [f["name"] for f in info["design"]["factors"]]
+
+
+def response_value(result: Result | None, response: str = "angle_deg") -> float | None:
+    """The chosen response of a stored result (None when missing)."""
+    if result is None:
+        return None
+    value: Any = result.payload
+    for key in RESPONSE_FIELDS[response]:
+        value = value.get(key) if isinstance(value, Mapping) else None
+    return None if value is None else float(value)
+
+
+def run_rows(session: Session, study: Study, confirmation_id: int | None = None,
+             response: str = "angle_deg") -> list[StudyRunPublic]:
+    """The study's runs (run order) with their job status and response."""
+    runs = list(session.scalars(
+        select(StudyRun).where(StudyRun.study_id == study.id,
+                               StudyRun.confirmation_id.is_(None) if confirmation_id is None
+                               else StudyRun.confirmation_id == confirmation_id)
+        .order_by(StudyRun.run_order)))
+    jobs = {j.id: j for j in session.scalars(select(Job).where(
+        Job.id.in_([r.job_id for r in runs])))}
+    result_ids = [j.result_id for j in jobs.values() if j.result_id is not None]
+    results = {r.id: r for r in session.scalars(select(Result).where(Result.id.in_(result_ids)))}
+    names = factor_names(study)
+    out = []
+    for r in runs:
+        job = jobs[r.job_id]
+        res = results.get(job.result_id) if job.result_id is not None else None
+        out.append(StudyRunPublic(
+            run_order=r.run_order, std_order=r.std_order, coded=r.coded,
+            factors={n: r.parameters[n] for n in names if n in r.parameters}, seed=r.seed,
+            job_id=job.id, status=job.status,  # type: ignore[arg-type]
+            angle_deg=res.angle_deg if res is not None else None,
+            response=response_value(res, response)))
+    return out
+
+
+def responses_or_409(rows: Sequence[StudyRunPublic]) -> list[float]:
+    """All responses, or a 409 naming the runs that are not (successfully) finished."""
+    pending = [r.run_order for r in rows if r.status in ("queued", "running")]
+    if pending:
+        raise Conflict(f"{len(pending)} run(s) not finished yet (runs {pending[:10]})")
+    bad = [r.run_order for r in rows if r.status != "succeeded" or r.response is None]
+    if bad:
+        raise Conflict(f"run(s) {bad[:10]} failed or were cancelled; retry them first")
+    return [float(r.response) for r in rows if r.response is not None]
+
+
+def design_with_response(session: Session, study: Study,
+                         response: str = "angle_deg") -> Design:
+    """The study's design with the measured response column ``angle`` (run order)."""
+    if study.design_info.get("kind") == "path":
+        raise InvalidInput("design", "a steepest-ascent path has no design matrix to fit")
+    rows = run_rows(session, study, response=response)
+    y = responses_or_409(rows)
+    design = Design.from_dict(study.design_info["design"])
+    return design.with_response("angle", y)
+
+
+def path_plan(study: Study) -> AscentPlan:
+    if study.design_info.get("kind") != "path":
+        raise InvalidInput("design", f"study {study.id} is not a steepest-ascent path")
+    return AscentPlan.from_dict(study.design_info["plan"])
+
+
+def study_public(session: Session, study: Study) -> StudyPublic:
+    rows = run_rows(session, study)
+    counts: dict[str, int] = {}
+    for r in rows:
+        counts[r.status] = counts.get(r.status, 0) + 1
+    info = study.design_info
+    if info.get("kind") == "path":
+        plan = info["plan"]
+        factors = [FactorIn(name=n, low=min(p[n] for p in plan["points"]),
+                            high=max(p[n] for p in plan["points"]))
+                   for n in plan["factor_names"]]
+        fixed = dict(plan.get("fixed") or {})
+    else:
+        factors = [FactorIn(**f) for f in info["design"]["factors"]]
+        fixed = dict(info["design"].get("fixed") or {})
+    return StudyPublic(
+        id=study.id, name=study.name, design=study.design, preset=study.preset,
+        status=aggregate_status(r.status for r in rows),  # type: ignore[arg-type]
+        calibration_id=study.calibration_id, stage=study.stage, superseded=study.superseded,
+        n_runs=len(rows), counts=counts, factors=factors, fixed=fixed, design_info=info,
+        created_at=study.created_at,  # type: ignore[arg-type]
+    )
+
+
+def study_job_ids(session: Session, study_id: int) -> list[int]:
+    return list(session.scalars(select(StudyRun.job_id).where(StudyRun.study_id == study_id)))
+
+
+def validate_point(point: Mapping[str, float], names: Sequence[str]) -> dict[str, float]:
+    """A natural point over exactly the study's factors, each within the engine's range."""
+    missing = [n for n in names if n not in point]
+    if missing:
+        raise InvalidInput(missing[0], "the point lacks this factor", loc=("point", missing[0]))
+    extra = [n for n in point if n not in names]
+    if extra:
+        raise InvalidInput(extra[0], "not a factor of the study", loc=("point", extra[0]))
+    try:
+        validate_parameters({n: point[n] for n in names}, complete=False)
+    except ParameterError as exc:
+        raise InvalidInput.from_parameter_error(exc, "point") from None
+    return {n: float(point[n]) for n in names}
+
+
+__all__ = ["DoeError", "PlannedRun", "create_study", "plan_study", "get_study", "run_rows"]

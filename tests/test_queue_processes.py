@@ -1,0 +1,163 @@
+"""The queue with real processes: a uvicorn server subprocess, worker subprocesses, a SQLite file.
+
+Probe jobs (no physics; a worker waits and reports progress) keep these fast. The simulation
+path through the same queue is covered by ``test_service_study.py``.
+"""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+from sqlalchemy import func, select
+
+from service.db import Database
+from service.models import Job, JobEvent, Result, Simulation
+from service.testing import ServerProcess, WorkerProcess
+
+FAST = {"lease_seconds": 3, "heartbeat_seconds": 0.5, "poll_seconds": 0.1, "warm_up": False,
+        "progress_seconds": 0.2}
+
+
+def _wait(cond, timeout: float = 60.0, step: float = 0.1):  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = cond()
+        if value:
+            return value
+        time.sleep(step)
+    raise AssertionError("condition not met in time")
+
+
+def _count(db_path: Path, model: type) -> int:
+    d = Database(db_path)
+    try:
+        with d.read_session() as s:
+            return int(s.scalar(select(func.count()).select_from(model)) or 0)
+    finally:
+        d.dispose()
+
+
+def test_pool_of_two_workers_shares_the_jobs(tmp_path: Path) -> None:
+    server = ServerProcess(tmp_path / "demcal.sqlite", workers=2, **FAST).start()
+    try:
+        with server.client() as c:
+            workers = _wait(lambda: len(c.workers().data) == 2 and c.workers().data)
+            assert all(w.alive for w in workers)
+            jobs = [c.create_probe(duration_s=0.6, label=f"p{i}") for i in range(8)]
+            done = c.wait_jobs([j.id for j in jobs], progress=False, timeout=60)
+            assert {j.status for j in done} == {"succeeded"}
+            assert len({j.worker_id for j in done}) == 2  # both workers took jobs
+            assert c.queue().depth["succeeded"] == 8
+            tp = c.throughput()
+            assert tp.jobs_succeeded == 8 and tp.mean_wall_s is not None
+            assert c.health().workers_alive == 2
+    finally:
+        server.stop()
+    assert _count(tmp_path / "demcal.sqlite", Result) == 8
+
+
+def test_kill9_mid_job_is_reclaimed_after_the_lease(tmp_path: Path) -> None:
+    db_path = tmp_path / "demcal.sqlite"
+    server = ServerProcess(db_path, workers=0, **FAST).start()
+    first = WorkerProcess(db_path, **FAST).start()
+    second = None
+    try:
+        with server.client() as c:
+            job = c.create_probe(duration_s=4.0, label="victim")
+            bystander = c.create_probe(duration_s=0.0, label="after")
+            running = _wait(lambda: (j := c.get_job(job.id)).status == "running"
+                            and j.progress is not None and j.progress.fraction > 0.1 and j)
+            first.kill9()
+            killed_at = time.monotonic()
+            second = WorkerProcess(db_path, **FAST).start()
+            (done, after) = c.wait_jobs([job.id, bystander.id], progress=False, timeout=60)
+            assert done.status == "succeeded" and after.status == "succeeded"
+            assert done.attempts == 2 and done.worker_id != running.worker_id
+            # not taken over before the lease ran out (3 s from the last renewal)
+            assert time.monotonic() - killed_at >= 1.0
+            events = [e.event for e in c.job_events(job.id).data]
+            assert "lease_expired_requeued" in events and events[-1] == "succeeded"
+            assert c.job_result(job.id).payload["attempt"] == 2
+    finally:
+        for w in (first, second):
+            if w is not None:
+                w.stop()
+        server.stop()
+    d = Database(db_path)
+    with d.read_session() as s:
+        assert s.scalar(select(func.count()).select_from(Result)
+                        .where(Result.job_id == job.id)) == 1
+        assert s.scalar(select(func.count()).select_from(Result)) == 2  # nothing else lost
+        assert s.scalar(select(func.count()).select_from(JobEvent)
+                        .where(JobEvent.event == "succeeded")) == 2
+    d.dispose()
+
+
+def test_server_restart_keeps_state_and_queue(tmp_path: Path) -> None:
+    db_path = tmp_path / "demcal.sqlite"
+    server = ServerProcess(db_path, workers=0, **FAST).start()
+    with server.client() as c:
+        sim = c.create_simulation(replicates=2, idempotency_key="restart-sim")
+        probes = [c.create_probe(duration_s=0.3) for _ in range(3)]
+        c.create_parameter_set("kept", {"nut-nut.static_friction": 0.6})
+    server.stop()
+    server = ServerProcess(db_path, workers=0, port=server.port, **FAST).start()
+    worker = WorkerProcess(db_path, **FAST).start()
+    try:
+        with server.client() as c:
+            assert c.get_parameter_set("kept").values["nut-nut.static_friction"] == 0.6
+            again = c.create_simulation(replicates=2, idempotency_key="restart-sim")
+            assert again.id == sim.id and [j.id for j in again.jobs] == [j.id for j in sim.jobs]
+            done = c.wait_jobs([p.id for p in probes], progress=False, timeout=60)
+            assert {j.status for j in done} == {"succeeded"}
+            c.cancel_simulation(sim.id)  # its jobs are simulations; not run here
+    finally:
+        worker.stop()
+        server.stop()
+
+
+def test_50_concurrent_idempotent_submissions_each_stored_once(tmp_path: Path) -> None:
+    db_path = tmp_path / "demcal.sqlite"
+    server = ServerProcess(db_path, workers=0, api_token="s3cret", **FAST).start()
+    keys = [f"key-{i % 30}" for i in range(50)]  # 20 of the 50 repeat an earlier key
+    try:
+        def submit(i: int) -> tuple[str, int, list[int]]:
+            with server.client() as c:
+                sim = c.create_simulation(seed=int(keys[i].split("-")[1]), replicates=2,
+                                          idempotency_key=keys[i])
+                return keys[i], sim.id, [j.id for j in sim.jobs]
+
+        with ThreadPoolExecutor(max_workers=16) as pool:
+            answers = list(pool.map(submit, range(50)))
+    finally:
+        server.stop()
+    by_key: dict[str, set[int]] = {}
+    for key, sim_id, _ in answers:
+        by_key.setdefault(key, set()).add(sim_id)
+    assert all(len(ids) == 1 for ids in by_key.values())  # a repeat got the first answer
+    assert len({sid for ids in by_key.values() for sid in ids}) == 30
+    d = Database(db_path)
+    with d.read_session() as s:
+        assert s.scalar(select(func.count()).select_from(Simulation)) == 30
+        assert s.scalar(select(func.count()).select_from(Job)) == 60
+    d.dispose()
+
+
+@pytest.mark.parametrize("token", [None, "wrong"])
+def test_real_server_refuses_writes_without_the_token(tmp_path: Path, token: str | None) -> None:
+    server = ServerProcess(tmp_path / "demcal.sqlite", workers=0, api_token="s3cret",
+                           **FAST).start()
+    try:
+        with server.client(token=token or "") as c:
+            assert c.health().auth
+            for path, body in [("/simulations", {}), ("/queue/probes", {}),
+                               ("/parameter-sets", {"name": "x"})]:
+                r = c._http.post(path, json=body)
+                assert r.status_code == 401, path
+        with server.client() as c:
+            assert c.create_probe().status == "queued"
+    finally:
+        server.stop()
