@@ -608,9 +608,13 @@ def wall_forces(
                     qx = ox - along * ax
                     qy = oy - along * ay
                     qz = oz - along * az
-                    rho = math.sqrt(qx * qx + qy * qy + qz * qz)
-                    if rho > 0.0:
-                        rc = w_radius[w]
+                    rho2 = qx * qx + qy * qy + qz * qz
+                    rc = w_radius[w]
+                    # far from the tube surface radially: no contact possible
+                    near = rho2 > (rc - r) * (rc - r) if rc > r else True
+                    if near and rho2 < (rc + r) * (rc + r) and along > -r and \
+                            along < w_length[w] + r and rho2 > 0.0:
+                        rho = math.sqrt(rho2)
                         cxw = hh * ax + qx * (rc / rho)
                         cyw = hh * ay + qy * (rc / rho)
                         czw = hh * az + qz * (rc / rho)
@@ -624,12 +628,17 @@ def wall_forces(
                             ny = gy / g
                             nz = gz / g
             if overlap <= 0.0:
-                s_wall_hist[h, 0] = 0.0
-                s_wall_hist[h, 1] = 0.0
-                s_wall_hist[h, 2] = 0.0
-                s_wall_roll[h, 0] = 0.0
-                s_wall_roll[h, 1] = 0.0
-                s_wall_roll[h, 2] = 0.0
+                # no contact: drop the history (read first: most pairs have none to drop)
+                if s_wall_hist[h, 0] != 0.0 or s_wall_hist[h, 1] != 0.0 or \
+                        s_wall_hist[h, 2] != 0.0:
+                    s_wall_hist[h, 0] = 0.0
+                    s_wall_hist[h, 1] = 0.0
+                    s_wall_hist[h, 2] = 0.0
+                if s_wall_roll[h, 0] != 0.0 or s_wall_roll[h, 1] != 0.0 or \
+                        s_wall_roll[h, 2] != 0.0:
+                    s_wall_roll[h, 0] = 0.0
+                    s_wall_roll[h, 1] = 0.0
+                    s_wall_roll[h, 2] = 0.0
                 continue
             n_contacts += 1
             off = r - 0.5 * overlap
@@ -671,10 +680,8 @@ def wall_forces(
 
 
 @njit
-def _quat_mul_axis(q, axis, phi):
-    """q <- q * (cos(phi/2), sin(phi/2) e_axis): a body-frame rotation by phi about an axis."""
-    c = math.cos(0.5 * phi)
-    s = math.sin(0.5 * phi)
+def _quat_mul_axis(q, axis, c, s):
+    """q <- q * (c, s e_axis), c = cos(phi/2), s = sin(phi/2): a body-frame rotation by phi."""
     w, x, y, z = q[0], q[1], q[2], q[3]
     if axis == 0:
         q[0] = w * c - x * s
@@ -713,8 +720,11 @@ def free_rotation(q, lb, inertia, dt):
             axis = 2
             h = dt
         phi = h * lb[axis] / inertia[axis]
-        c = math.cos(phi)
-        s = math.sin(phi)
+        # one sine and one cosine of the half angle serve both the quaternion and L
+        ch = math.cos(0.5 * phi)
+        sh = math.sin(0.5 * phi)
+        c = ch * ch - sh * sh
+        s = 2.0 * sh * ch
         # the body turns by +phi about its axis, so L (fixed in space) turns by -phi in it
         if axis == 0:
             y = lb[1]
@@ -731,7 +741,7 @@ def free_rotation(q, lb, inertia, dt):
             y = lb[1]
             lb[0] = c * x + s * y
             lb[1] = -s * x + c * y
-        _quat_mul_axis(q, axis, phi)
+        _quat_mul_axis(q, axis, ch, sh)
     norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     for k in range(4):
         q[k] /= norm

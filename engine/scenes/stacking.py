@@ -390,8 +390,8 @@ def _write_outputs(out: Path, sim: Simulation, bodies, sp, sr, sb, meas, result)
         "vtp": str(out / "pile.vtp"),
     }
     plot_side_view(files["side_view"], sp, sr, meas,
-                   title=f"stacking angle {result.angle_deg:.2f} deg (surface), "
-                         f"{result.silhouette.mean_deg:.2f} deg (silhouette)")
+                   title=f"stacking angle: silhouette {result.silhouette.mean_deg:.2f} deg, "
+                         f"surface {result.surface.mean_deg:.2f} deg")
     save_state_npz(files["state"], sphere_pos=sp, sphere_radius=sr, sphere_body=sb,
                    body_pos=sim.b_pos[bodies], body_quat=sim.b_quat[bodies],
                    body_vel=sim.b_vel[bodies], body_omega=sim.b_omega[bodies])
