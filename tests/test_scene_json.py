@@ -233,3 +233,19 @@ def test_unreadable_and_malformed_files(tmp_path):
     with pytest.raises(ParameterError) as info:
         parse_scene([1, 2])  # type: ignore[arg-type]
     assert info.value.field == "scene"
+
+
+def test_the_documented_example_runs():
+    """The example in docs/scene-json.md is valid and behaves: everything lands on the plate."""
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "scene-json.md").read_text()
+    example = json.loads(doc.split("```json", 1)[1].split("```", 1)[0])
+    result = run_scene(example)
+    assert len(result.trajectory) == 5  # t = 0, 0.05, 0.1, 0.15, 0.2
+    assert result.n_spheres == 7 + 1 + 2
+    for body in result.bodies:
+        assert body.active
+        assert 0.0 < body.position[2] < 0.02  # resting on or rolling over the plate
+        assert math.hypot(body.position[0], body.position[1]) < 0.08  # inside the tube
+    assert result.time_step_fraction == pytest.approx(0.2)
