@@ -13,11 +13,18 @@ from engine.doe.study_data import STUDY_BBD_RUNS, STUDY_SCREENING_FACTORS
 from service.cli import main
 
 BBD_ARGS = [
-    "design", "box-behnken",
-    "--factor", "nut-nut.static_friction=0.4:0.6",
-    "--factor", "nut-nut.rolling_friction=0.3:0.5",
-    "--factor", "nut-steel.restitution=0.40:0.52",
-    "--center", "5", "--seed", "11",
+    "design",
+    "box-behnken",
+    "--factor",
+    "nut-nut.static_friction=0.4:0.6",
+    "--factor",
+    "nut-nut.rolling_friction=0.3:0.5",
+    "--factor",
+    "nut-steel.restitution=0.40:0.52",
+    "--center",
+    "5",
+    "--seed",
+    "11",
 ]
 
 
@@ -46,13 +53,34 @@ def test_design_analyse_round_trip(tmp_path, capsys):
     assert "\n" not in err
     fill_with_study_angles(sheet)
     out_dir = tmp_path / "report"
-    rc = main(["analyse", str(sheet), "--response", "angle", "--model", "quadratic",
-               "--reduce", "backward", "--alpha", "0.05", "--target", "39.59",
-               "--out", str(out_dir)])
+    rc = main(
+        [
+            "analyse",
+            str(sheet),
+            "--response",
+            "angle",
+            "--model",
+            "quadratic",
+            "--reduce",
+            "backward",
+            "--alpha",
+            "0.05",
+            "--target",
+            "39.59",
+            "--out",
+            str(out_dir),
+        ]
+    )
     assert rc == 0
     text = capsys.readouterr().out
-    for figure in ("51.15", "156.81", "0.2676", "0.9648", "0.9196",
-                   "40.25 + 2.28 A + 0.57 B + 0.44 C + 0.62 A^2 - 0.73 B^2"):
+    for figure in (
+        "51.15",
+        "156.81",
+        "0.2676",
+        "0.9648",
+        "0.9196",
+        "40.25 + 2.28 A + 0.57 B + 0.44 C + 0.62 A^2 - 0.73 B^2",
+    ):
         assert figure in text
     report = json.loads((out_dir / "analysis.json").read_text(), parse_constant=_no_nan)
     assert report["model"]["fit_statistics"]["r2"] == pytest.approx(0.9648, abs=5e-5)
@@ -85,26 +113,73 @@ def test_design_to_stdout_and_screening(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "Screening (main effects" in out
     rec = json.loads((tmp_path / "scr" / "analysis.json").read_text())
-    assert rec["screening"]["significant"][:2] == ["nut-nut.static_friction",
-                                                   "nut-nut.rolling_friction"]
+    assert rec["screening"]["significant"][:2] == [
+        "nut-nut.static_friction",
+        "nut-nut.rolling_friction",
+    ]
     assert (tmp_path / "scr" / "pareto.png").exists()
+
+
+def test_analyse_a_plain_table_from_another_program(tmp_path, capsys):
+    # no metadata: factor columns in natural units, the response last (an EDEM export)
+    lines = ["mu_s,mu_r,e_steel,angle"]
+    for c1, c2, c3, y in STUDY_BBD_RUNS:
+        lines.append(f"{0.5 + 0.1 * c1:g},{0.4 + 0.1 * c2:g},{0.46 + 0.06 * c3:g},{y}")
+    sheet = tmp_path / "edem.csv"
+    sheet.write_text("\n".join(lines) + "\n")
+    assert main(["analyse", str(sheet), "--reduce", "backward", "--target", "39.59"]) == 0
+    out = capsys.readouterr().out
+    assert "41.77" in out and "0.2676" in out
+    assert "40.25 + 2.28 A + 0.57 B + 0.44 C + 0.62 A^2 - 0.73 B^2" in out
+    assert "Factors: A = mu_s, B = mu_r, C = e_steel" in out
 
 
 @pytest.mark.parametrize(
     ("argv", "field"),
     [
-        (["design", "box-behnken", "--factor", "nut-nut.static_fricton=0.4:0.6",
-          "--factor", "nut-nut.rolling_friction=0.3:0.5",
-          "--factor", "nut-steel.restitution=0.4:0.5"], "nut-nut.static_fricton"),
-        (["design", "box-behnken", "--factor", "nut-nut.static_friction=0.6:0.4"],
-         "nut-nut.static_friction"),
-        (["design", "ccd", "--factor", "nut-nut.static_friction=0.4:0.6", "--factor",
-          "nut-nut.rolling_friction=0:0.5", "--variant", "rotatable"],
-         "nut-nut.rolling_friction"),
+        (
+            [
+                "design",
+                "box-behnken",
+                "--factor",
+                "nut-nut.static_fricton=0.4:0.6",
+                "--factor",
+                "nut-nut.rolling_friction=0.3:0.5",
+                "--factor",
+                "nut-steel.restitution=0.4:0.5",
+            ],
+            "nut-nut.static_fricton",
+        ),
+        (
+            ["design", "box-behnken", "--factor", "nut-nut.static_friction=0.6:0.4"],
+            "nut-nut.static_friction",
+        ),
+        (
+            [
+                "design",
+                "ccd",
+                "--factor",
+                "nut-nut.static_friction=0.4:0.6",
+                "--factor",
+                "nut-nut.rolling_friction=0:0.5",
+                "--variant",
+                "rotatable",
+            ],
+            "nut-nut.rolling_friction",
+        ),
         (["design", "box-behnken", "--factor", "nut-nut.static_friction"], "--factor"),
         (["design", "hexagon", "--factor", "nut-nut.static_friction=0.4:0.6"], "KIND"),
-        (["design", "box-behnken", "--factor", "nut-nut.static_friction=0.4:0.6",
-          "--center", "five"], "--center"),
+        (
+            [
+                "design",
+                "box-behnken",
+                "--factor",
+                "nut-nut.static_friction=0.4:0.6",
+                "--center",
+                "five",
+            ],
+            "--center",
+        ),
         (["analyse", "/nonexistent/design.csv"], "/nonexistent/design.csv"),
     ],
 )

@@ -126,8 +126,7 @@ def test_central_composite_half_fraction_and_inscribed():
 
 
 def test_rotatable_axial_points_must_stay_in_the_engine_range():
-    fs = [Factor("nut-nut.rolling_friction", 0.0, 0.5), Factor("nut-nut.static_friction", 0.4,
-                                                               0.6)]
+    fs = [Factor("nut-nut.rolling_friction", 0.0, 0.5), Factor("nut-nut.static_friction", 0.4, 0.6)]
     with pytest.raises(ParameterError) as exc:
         central_composite(fs, variant="rotatable")
     assert exc.value.field == "nut-nut.rolling_friction"

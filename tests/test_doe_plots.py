@@ -36,9 +36,17 @@ def test_model_plots_write_pngs(model, tmp_path):
     opt = optimise_to_target(model, 39.59)
     files = plots.model_plots(model, tmp_path, target=39.59, optimum=opt.coded)
     names = {f.name for f in files}
-    assert {"predicted_vs_actual.png", "residuals_normal.png", "residuals_vs_predicted.png",
-            "residuals_vs_run.png", "pareto.png", "half_normal.png", "contour_AB.png",
-            "surface_AC.png", "contour_BC.png"} <= names
+    assert {
+        "predicted_vs_actual.png",
+        "residuals_normal.png",
+        "residuals_vs_predicted.png",
+        "residuals_vs_run.png",
+        "pareto.png",
+        "half_normal.png",
+        "contour_AB.png",
+        "surface_AC.png",
+        "contour_BC.png",
+    } <= names
     for f in files:
         assert f.read_bytes()[:8] == PNG and f.stat().st_size > 5000
 
@@ -49,8 +57,9 @@ def test_screening_and_path_plots(tmp_path):
     res = screening_analysis(d, y)
     assert plots.pareto_chart(res, tmp_path / "p.png").read_bytes()[:8] == PNG
     assert plots.half_normal_plot(res, tmp_path / "h.png").read_bytes()[:8] == PNG
-    plan = steepest_ascent(list(STUDY_ASCENT_START), start=STUDY_ASCENT_START,
-                           step_sizes=STUDY_ASCENT_STEP)
+    plan = steepest_ascent(
+        list(STUDY_ASCENT_START), start=STUDY_ASCENT_START, step_sizes=STUDY_ASCENT_STEP
+    )
     angles = [37.1, 39.9, 41.6, 42.8, 43.9, 44.5]
     choice = nearest_step(plan, angles, 39.59)
     out = plots.ascent_path_plot(plan, tmp_path / "path.png", angles, 39.59, choice.step)
@@ -61,8 +70,9 @@ def test_kind_dispatcher(model):
     for kind in plots.PLOT_KINDS:
         if kind == "path":
             continue
-        png = plots.plot_png(kind, model=model, target=39.59, optimum=STUDY_OPTIMUM,
-                             pair=("A", "C"))
+        png = plots.plot_png(
+            kind, model=model, target=39.59, optimum=STUDY_OPTIMUM, pair=("A", "C")
+        )
         assert png[:8] == PNG, kind
     with pytest.raises(DoeError, match="needs a steepest-ascent plan"):
         plots.plot_figure("path")

@@ -113,15 +113,17 @@ def test_vif_press_and_residuals_match_independent_computations(random_case):
     assert model.statistics.press == pytest.approx(press, rel=1e-9)
     assert model.statistics.pred_r2 == pytest.approx(1 - press / model.ss_total, rel=1e-9)
     infl = OLSInfluence(ols)
-    assert np.allclose(model.externally_studentized_residuals, infl.resid_studentized_external,
-                       rtol=1e-8)
+    assert np.allclose(
+        model.externally_studentized_residuals, infl.resid_studentized_external, rtol=1e-8
+    )
     assert np.allclose(model.studentized_residuals, infl.resid_studentized_internal, rtol=1e-8)
     # adequate precision: range of predictions over sqrt(p * MSE / n) (Design-Expert)
     p, n = x.shape[1], len(y)
     adeq = (ols.fittedvalues.max() - ols.fittedvalues.min()) / math.sqrt(p * ols.mse_resid / n)
     assert model.statistics.adeq_precision == pytest.approx(adeq, rel=1e-9)
-    assert model.statistics.cv_percent == pytest.approx(100 * math.sqrt(ols.mse_resid)
-                                                        / y.mean(), rel=1e-9)
+    assert model.statistics.cv_percent == pytest.approx(
+        100 * math.sqrt(ols.mse_resid) / y.mean(), rel=1e-9
+    )
 
 
 def test_lack_of_fit_by_hand():
@@ -165,8 +167,15 @@ def test_terms_parse_and_print():
     assert parse_term("a*b", 3) == (1, 1, 0)
     assert parse_term("C2", 3) == (0, 0, 2)
     assert term_name((1, 0, 2)) == "AC^2"
-    assert [term_name(t) for t in model_terms("2fi", 3)] == ["Intercept", "A", "B", "C", "AB",
-                                                             "AC", "BC"]
+    assert [term_name(t) for t in model_terms("2fi", 3)] == [
+        "Intercept",
+        "A",
+        "B",
+        "C",
+        "AB",
+        "AC",
+        "BC",
+    ]
     with pytest.raises(DoeError, match="not a factor letter"):
         parse_term("AD", 3)
     with pytest.raises(DoeError, match="unknown model"):
@@ -176,9 +185,14 @@ def test_terms_parse_and_print():
 def test_aliased_or_bad_models_fail_clearly():
     from engine.doe import box_behnken
 
-    d = box_behnken([Factor("nut.poisson_ratio", 0.2, 0.4), Factor("nut-nut.restitution", 0.3,
-                                                                   0.5),
-                     Factor("nut-steel.restitution", 0.3, 0.5)], center=3)
+    d = box_behnken(
+        [
+            Factor("nut.poisson_ratio", 0.2, 0.4),
+            Factor("nut-nut.restitution", 0.3, 0.5),
+            Factor("nut-steel.restitution", 0.3, 0.5),
+        ],
+        center=3,
+    )
     y = np.arange(d.n_runs, dtype=float)
     with pytest.raises(DoeError, match="aliased"):
         fit_model(d, y, ["A", "B", "C", "A^3"])  # A^3 = A on three levels
@@ -205,11 +219,15 @@ def test_screening_effects_and_significance():
         diff = y[c[:, j] > 0].mean() - y[c[:, j] < 0].mean()
         assert res.effects[j] == pytest.approx(diff, rel=1e-10)
         assert res.ss[j] == pytest.approx(12 * diff**2 / 4, rel=1e-10)
-    assert res.significant[:3] == ["nut-nut.static_friction", "nut-nut.rolling_friction",
-                                   "nut-steel.restitution"]
+    assert res.significant[:3] == [
+        "nut-nut.static_friction",
+        "nut-nut.rolling_friction",
+        "nut-steel.restitution",
+    ]
     # residual SS = SS of the dummy columns (orthogonal design)
-    dummy_ss = sum(12 * (y[d.dummy[:, j] > 0].mean() - y[d.dummy[:, j] < 0].mean()) ** 2 / 4
-                   for j in range(3))
+    dummy_ss = sum(
+        12 * (y[d.dummy[:, j] > 0].mean() - y[d.dummy[:, j] < 0].mean()) ** 2 / 4 for j in range(3)
+    )
     assert res.ss_resid == pytest.approx(dummy_ss, rel=1e-9)
     rec = res.to_dict()
     assert rec["significant"][0] == "nut-nut.static_friction"
@@ -242,8 +260,7 @@ def test_desirability_and_two_responses():
     coded = np.array([[a, b] for a in (-1, 0, 1) for b in (-1, 0, 1)], dtype=float)
     y1 = 10 + 2 * coded[:, 0] + coded[:, 1] + rng.normal(0, 0.01, 9)
     y2 = 5 - coded[:, 0] + 2 * coded[:, 1] + rng.normal(0, 0.01, 9)
-    f = [Factor("nut-nut.static_friction", 0.4, 0.6), Factor("nut-nut.rolling_friction", 0.3,
-                                                            0.5)]
+    f = [Factor("nut-nut.static_friction", 0.4, 0.6), Factor("nut-nut.rolling_friction", 0.3, 0.5)]
     m1 = fit_model(coded, y1, "linear", factors=f, response="angle")
     m2 = fit_model(coded, y2, "linear", factors=f, response="other")
     opt = optimise_to_target([m1, m2], [10.5, 5.5])

@@ -60,14 +60,26 @@ def test_design_matches_the_study_design():
 
 
 def test_full_quadratic_equation(full):
-    expected = {"Intercept": "40.45", "A": "2.28", "B": "0.57", "C": "0.44", "AB": "0.36",
-                "AC": "-0.19", "BC": "-0.032", "A^2": "0.64", "B^2": "-0.71", "C^2": "-0.46"}
+    expected = {
+        "Intercept": "40.45",
+        "A": "2.28",
+        "B": "0.57",
+        "C": "0.44",
+        "AB": "0.36",
+        "AC": "-0.19",
+        "BC": "-0.032",
+        "A^2": "0.64",
+        "B^2": "-0.71",
+        "C^2": "-0.46",
+    }
     # 2.285 and -0.0325 sit exactly on a rounding boundary; Design-Expert printed the lower.
     for term, text in expected.items():
         assert printed(full.coefficient(term), text), (term, full.coefficient(term))
     # printed with ties to even on the de-noised value, the equation is the study's verbatim
-    assert full.equation_coded() == ("40.45 + 2.28 A + 0.57 B + 0.44 C + 0.36 AB - 0.19 AC"
-                                     " - 0.032 BC + 0.64 A^2 - 0.71 B^2 - 0.46 C^2")
+    assert full.equation_coded() == (
+        "40.45 + 2.28 A + 0.57 B + 0.44 C + 0.36 AB - 0.19 AC"
+        " - 0.032 BC + 0.64 A^2 - 0.71 B^2 - 0.46 C^2"
+    )
     # ... whatever the run order (the float noise of 2.285 differs between orders)
     perm = np.random.default_rng(1).permutation(17)
     d = study_box_behnken()
@@ -113,16 +125,31 @@ def test_full_quadratic_anova(full):
 
 def test_text_report_prints_the_study_figures(full):
     text = full.to_text()
-    for figure in ("51.15", "41.77", "156.81", "< 0.0001", "0.2676", "0.9648", "0.9196",
-                   "0.9033", "not significant"):
+    for figure in (
+        "51.15",
+        "41.77",
+        "156.81",
+        "< 0.0001",
+        "0.2676",
+        "0.9648",
+        "0.9196",
+        "0.9033",
+        "not significant",
+    ):
         assert figure in text
 
 
 def test_backward_elimination_reproduces_the_reduced_model(full, reduced):
     assert reduced.term_names == ["Intercept", "A", "B", "C", "A^2", "B^2"]
     assert [h["term"] for h in reduced.history] == ["BC", "AC", "AB", "C^2"]
-    expected = {"Intercept": "40.25", "A": "2.28", "B": "0.57", "C": "0.44", "A^2": "0.62",
-                "B^2": "-0.73"}
+    expected = {
+        "Intercept": "40.25",
+        "A": "2.28",
+        "B": "0.57",
+        "C": "0.44",
+        "A^2": "0.62",
+        "B^2": "-0.73",
+    }
     for term, text in expected.items():
         assert printed(reduced.coefficient(term), text), term
     assert reduced.equation_coded() == "40.25 + 2.28 A + 0.57 B + 0.44 C + 0.62 A^2 - 0.73 B^2"
@@ -199,8 +226,9 @@ def test_confirmation_of_the_study_verification(reduced):
 
 def test_steepest_ascent_path_and_next_design():
     names = list(STUDY_ASCENT_START)
-    plan = steepest_ascent(names, start=STUDY_ASCENT_START, step_sizes=STUDY_ASCENT_STEP,
-                           fixed=STUDY_ASCENT_HOLD)
+    plan = steepest_ascent(
+        names, start=STUDY_ASCENT_START, step_sizes=STUDY_ASCENT_STEP, fixed=STUDY_ASCENT_HOLD
+    )
     col = lambda n: [p[n] for p in plan.points]  # noqa: E731
     assert col("nut-nut.static_friction") == [0.4, 0.5, 0.6, 0.7, 0.8, 0.9]
     assert col("nut-nut.rolling_friction") == [0.3, 0.4, 0.5, 0.6, 0.7, 0.8]
@@ -226,10 +254,34 @@ def test_steepest_ascent_path_and_next_design():
     assert all(s["nut-nut.restitution"] == 0.35 for s in bbd.parameter_sets())
 
 
+def test_path_from_a_screening_holds_the_rest_at_mid_values():
+    from engine.doe import plackett_burman, screening_analysis
+    from engine.doe.study_data import STUDY_SCREENING_FACTORS
+
+    d = plackett_burman(STUDY_SCREENING_FACTORS, 12, seed=3)
+    c = d.coded
+    # residual carried by the dummy columns (orthogonal to every factor: exact coefficients)
+    y = 40 + 2.5 * c[:, 3] + 1.5 * c[:, 4] + 0.9 * c[:, 5] + 0.05 * (d.dummy @ [1.0, -1.0, 0.5])
+    res = screening_analysis(d, y)
+    assert res.significant == list(STUDY_ASCENT_START)
+    plan = steepest_ascent(model=res, start=STUDY_ASCENT_START, step_sizes=STUDY_ASCENT_STEP)
+    assert plan.factor_names == list(STUDY_ASCENT_START)
+    # the non-significant screening factors sit at their mid values: the study's hold values
+    for name, value in STUDY_ASCENT_HOLD.items():
+        assert plan.fixed[name] == pytest.approx(value, rel=1e-12)
+    # from the screening model itself: X4 has the largest effect and moves one coded unit
+    auto = steepest_ascent(model=res, n_steps=3)
+    assert auto.base_factor == "nut-nut.static_friction"
+    assert auto.step["nut-nut.static_friction"] == pytest.approx(0.25)  # half-range 0.25
+    assert auto.step["nut-nut.rolling_friction"] == pytest.approx(0.25 * 1.5 / 2.5)
+
+
 def test_path_from_the_largest_effect():
     # Montgomery example 11.1 style: b1 = 0.775, b2 = 0.325; base step 1 coded unit of x1
-    factors = [Factor("nut-nut.static_friction", 0.4, 0.6), Factor("nut-nut.rolling_friction",
-                                                                   0.3, 0.5)]
+    factors = [
+        Factor("nut-nut.static_friction", 0.4, 0.6),
+        Factor("nut-nut.rolling_friction", 0.3, 0.5),
+    ]
     coefs = {"nut-nut.static_friction": 0.775, "nut-nut.rolling_friction": 0.325}
     plan = steepest_ascent(factors, coefs, n_steps=4)
     assert plan.base_factor == "nut-nut.static_friction"

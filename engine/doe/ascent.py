@@ -123,13 +123,21 @@ class AscentChoice:
     def to_text(self) -> str:
         from engine.doe.render import table
 
-        rows = [[f.name, f"{f.low:.6g}", f"{self.centre[f.name]:.6g}", f"{f.high:.6g}"]
-                for f in self.next_factors]
-        note = ("\n(the chosen step is at an end of the path: the target may lie beyond it)"
-                if self.at_end else "")
-        return (f"Step {self.step} is nearest the target {self.target:g} "
-                f"(relative error {self.relative_errors_percent[self.step - 1]:.2f} %)\n"
-                + table(["Factor", "low (-1)", "centre (0)", "high (+1)"], rows) + note)
+        rows = [
+            [f.name, f"{f.low:.6g}", f"{self.centre[f.name]:.6g}", f"{f.high:.6g}"]
+            for f in self.next_factors
+        ]
+        note = (
+            "\n(the chosen step is at an end of the path: the target may lie beyond it)"
+            if self.at_end
+            else ""
+        )
+        return (
+            f"Step {self.step} is nearest the target {self.target:g} "
+            f"(relative error {self.relative_errors_percent[self.step - 1]:.2f} %)\n"
+            + table(["Factor", "low (-1)", "centre (0)", "high (+1)"], rows)
+            + note
+        )
 
 
 def _coefficients(model: Any) -> dict[str, float]:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -69,23 +70,46 @@ def register(subparsers: Any) -> None:
         help="write a design of experiments (run sheet CSV)",
         description="Write a design; factor levels in SI units. See engine/doe/cli.py.",
     )
-    d.add_argument("kind", metavar="KIND", help="|".join(k for k in DESIGN_CHOICES if "-" in k)
-                   + " (aliases pb, bbd, lhs)")
-    d.add_argument("--factor", action="append", default=[], metavar="NAME=LOW:HIGH",
-                   help="a factor and its levels (repeat)")
+    d.add_argument(
+        "kind",
+        metavar="KIND",
+        help="|".join(k for k in DESIGN_CHOICES if "-" in k) + " (aliases pb, bbd, lhs)",
+    )
+    d.add_argument(
+        "--factor",
+        action="append",
+        default=[],
+        metavar="NAME=LOW:HIGH",
+        help="a factor and its levels (repeat)",
+    )
     d.add_argument("--center", metavar="N", help="centre points")
     d.add_argument("--seed", metavar="N", help="randomise the run order with this seed")
     d.add_argument("--runs", metavar="N", help="runs (Plackett-Burman 12/20/24, LHS)")
     d.add_argument("--replicates", metavar="N", default="1", help="copies of the design")
     d.add_argument("--variant", default="face", help="CCD: face, rotatable or inscribed")
     d.add_argument("--fraction", metavar="P", help="fractional factorial / CCD core 2^(k-p)")
-    d.add_argument("--generator", action="append", default=None, metavar="D=ABC",
-                   help="fractional factorial generator (repeat)")
+    d.add_argument(
+        "--generator",
+        action="append",
+        default=None,
+        metavar="D=ABC",
+        help="fractional factorial generator (repeat)",
+    )
     d.add_argument("--levels", metavar="N", default="2", help="full factorial levels")
-    d.add_argument("--fixed", action="append", default=[], metavar="NAME=VALUE",
-                   help="value of a parameter that is not a factor (repeat)")
-    d.add_argument("--response", action="append", default=None, metavar="NAME",
-                   help="response column(s) to leave empty (default: angle)")
+    d.add_argument(
+        "--fixed",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="value of a parameter that is not a factor (repeat)",
+    )
+    d.add_argument(
+        "--response",
+        action="append",
+        default=None,
+        metavar="NAME",
+        help="response column(s) to leave empty (default: angle)",
+    )
     d.add_argument("--out", metavar="CSV", help="write the run sheet here (default: stdout)")
     d.add_argument("--json", metavar="PATH", help="also write the design record as JSON")
     d.set_defaults(func=cmd_design)
@@ -99,34 +123,58 @@ def register(subparsers: Any) -> None:
     )
     a.add_argument("design", metavar="DESIGN.csv")
     a.add_argument("--response", metavar="NAME", help="response column (default: the only one)")
-    a.add_argument("--model", metavar="MODEL",
-                   help="linear, 2fi, quadratic, cubic, or terms 'A,B,C,A^2' "
-                        "(default by design kind)")
-    a.add_argument("--screening", action="store_true",
-                   help="main-effects screening analysis (default for Plackett-Burman)")
+    a.add_argument(
+        "--model",
+        metavar="MODEL",
+        help="linear, 2fi, quadratic, cubic, or terms 'A,B,C,A^2' (default by design kind)",
+    )
+    a.add_argument(
+        "--screening",
+        action="store_true",
+        help="main-effects screening analysis (default for Plackett-Burman)",
+    )
     a.add_argument("--reduce", default="none", metavar="RULE", help="backward or none")
     a.add_argument("--alpha", default="0.05", metavar="A", help="significance level")
-    a.add_argument("--hierarchy", action=argparse.BooleanOptionalAction, default=True,
-                   help="keep model hierarchy while reducing (default yes)")
-    a.add_argument("--ss-type", default="partial", metavar="TYPE",
-                   help="partial (Type III, default) or sequential")
+    a.add_argument(
+        "--hierarchy",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="keep model hierarchy while reducing (default yes)",
+    )
+    a.add_argument(
+        "--ss-type",
+        default="partial",
+        metavar="TYPE",
+        help="partial (Type III, default) or sequential",
+    )
     a.add_argument("--target", metavar="T", help="find the settings predicting this response")
-    a.add_argument("--reference", action="append", default=None, metavar="SET|NAME=VALUE",
-                   help="tie-break point for the optimum: a built-in set "
-                        f"({', '.join(BUILTIN_PARAMETER_SETS)}) or NAME=VALUE (repeat)")
+    a.add_argument(
+        "--reference",
+        action="append",
+        default=None,
+        metavar="SET|NAME=VALUE",
+        help="tie-break point for the optimum: a built-in set "
+        f"({', '.join(BUILTIN_PARAMETER_SETS)}) or NAME=VALUE (repeat)",
+    )
     a.add_argument("--out", metavar="DIR", help="write analysis.json and plots here")
     a.add_argument("--no-plots", action="store_true", help="with --out, skip the PNGs")
     a.set_defaults(func=cmd_analyse)
     a.error = _one_line_error("demcal analyse")  # type: ignore[method-assign]
 
 
-def _int(field: str, text: str | None, default: int | None = None) -> int | None:
+def _opt_int(field: str, text: str | None) -> int | None:
+    """An optional integer option (None when not given)."""
     if text is None:
-        return default
+        return None
     try:
         return int(text)
     except ValueError:
         raise DoeError(field, f"must be an integer, got {text!r}") from None
+
+
+def _int(field: str, text: str | None, default: int) -> int:
+    value = _opt_int(field, text)
+    return default if value is None else value
 
 
 def _float(field: str, text: str | None) -> float | None:
@@ -160,36 +208,51 @@ def build_design(args: argparse.Namespace) -> Design:
     """The :class:`Design` an argparse ``design`` namespace asks for."""
     kind = DESIGN_CHOICES.get(str(args.kind).lower())
     if kind is None:
-        raise DoeError("KIND", f"unknown design {args.kind!r}; use one of "
-                       + ", ".join(k for k in DESIGN_CHOICES if "-" in k))
+        raise DoeError(
+            "KIND",
+            f"unknown design {args.kind!r}; use one of "
+            + ", ".join(k for k in DESIGN_CHOICES if "-" in k),
+        )
     if not args.factor:
         raise DoeError("--factor", "give at least one --factor NAME=LOW:HIGH")
     factors = [Factor.parse(t) for t in args.factor]
     fixed = dict(parse_assignment(t) for t in args.fixed)
-    seed = _int("--seed", args.seed)
+    seed = _opt_int("--seed", args.seed)
     replicates = _int("--replicates", args.replicates, 1)
-    assert replicates is not None
     common: dict[str, Any] = {"seed": seed, "fixed": fixed, "replicates": replicates}
     if kind == "plackett-burman":
         return plackett_burman(factors, n_runs=_int("--runs", args.runs, 12), **common)
     if kind == "box-behnken":
         return box_behnken(factors, center=_int("--center", args.center, 5), **common)
     if kind == "central-composite":
-        return central_composite(factors, variant=args.variant,
-                                 center=_int("--center", args.center),
-                                 fraction=_int("--fraction", args.fraction, 0), **common)
+        return central_composite(
+            factors,
+            variant=args.variant,
+            center=_opt_int("--center", args.center),
+            fraction=_int("--fraction", args.fraction, 0),
+            **common,
+        )
     if kind == "full-factorial":
-        return full_factorial(factors, levels=_int("--levels", args.levels, 2),
-                              center=_int("--center", args.center, 0), **common)
+        return full_factorial(
+            factors,
+            levels=_int("--levels", args.levels, 2),
+            center=_int("--center", args.center, 0),
+            **common,
+        )
     if kind == "fractional-factorial":
-        return fractional_factorial(factors, fraction=_int("--fraction", args.fraction, 1),
-                                    generators=args.generator,
-                                    center=_int("--center", args.center, 0), **common)
-    runs = _int("--runs", args.runs)
+        return fractional_factorial(
+            factors,
+            fraction=_int("--fraction", args.fraction, 1),
+            generators=args.generator,
+            center=_int("--center", args.center, 0),
+            **common,
+        )
+    runs = _opt_int("--runs", args.runs)
     if runs is None:
         raise DoeError("--runs", "a Latin hypercube needs --runs N")
-    return latin_hypercube(factors, n_runs=runs, seed=0 if seed is None else seed,
-                           fixed=fixed, replicates=replicates)
+    return latin_hypercube(
+        factors, n_runs=runs, seed=0 if seed is None else seed, fixed=fixed, replicates=replicates
+    )
 
 
 def _design(args: argparse.Namespace) -> int:
@@ -204,8 +267,10 @@ def _design(args: argparse.Namespace) -> int:
     if args.out:
         path = write_design_csv(design, args.out, responses=responses)
         print(design.to_text())
-        print(f"\nwrote {path} ({design.n_runs} runs); fill the column(s) "
-              f"{', '.join(responses)} and run: demcal analyse {path}")
+        print(
+            f"\nwrote {path} ({design.n_runs} runs); fill the column(s) "
+            f"{', '.join(responses)} and run: demcal analyse {path}"
+        )
     else:
         sys.stdout.write(design_csv_text(design, responses=responses))
     return 0
@@ -230,9 +295,22 @@ def _reference(items: Sequence[str] | None) -> dict[str, float] | None:
         elif item in BUILTIN_PARAMETER_SETS:
             out.update(BUILTIN_PARAMETER_SETS[item])
         else:
-            raise DoeError("--reference", f"{item!r} is neither NAME=VALUE nor one of "
-                           + ", ".join(BUILTIN_PARAMETER_SETS))
+            raise DoeError(
+                "--reference",
+                f"{item!r} is neither NAME=VALUE nor one of " + ", ".join(BUILTIN_PARAMETER_SETS),
+            )
     return out
+
+
+def _json_safe(obj: Any) -> Any:
+    """NaN/inf -> None, recursively, so the report is strict JSON."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    return obj
 
 
 def _analyse(args: argparse.Namespace) -> int:
@@ -261,8 +339,11 @@ def _analyse(args: argparse.Namespace) -> int:
         have = ", ".join(design.responses) or "none"
         raise DoeError("--response", f"name the response column (have: {have})")
     y = design.response(response)
-    report: dict[str, Any] = {"source": str(args.design), "response": response,
-                              "design": design.to_dict()}
+    report: dict[str, Any] = {
+        "source": str(args.design),
+        "response": response,
+        "design": design.to_dict(),
+    }
     out = Path(args.out) if args.out else None
     plots: list[Path] = []
     screening = args.screening or (design.kind == "plackett-burman" and args.model is None)
@@ -273,12 +354,15 @@ def _analyse(args: argparse.Namespace) -> int:
         if out is not None and not args.no_plots:
             from engine.doe.plots import half_normal_plot, pareto_chart
 
-            plots += [pareto_chart(result, out / "pareto.png"),
-                      half_normal_plot(result, out / "half_normal.png")]
+            plots += [
+                pareto_chart(result, out / "pareto.png"),
+                half_normal_plot(result, out / "half_normal.png"),
+            ]
     else:
         model_spec = args.model or _DEFAULT_MODEL.get(design.kind, "quadratic")
-        model = fit_model(design, y, model_spec, response=response, alpha=alpha,
-                          ss_type=args.ss_type)
+        model = fit_model(
+            design, y, model_spec, response=response, alpha=alpha, ss_type=args.ss_type
+        )
         print(model.to_text())
         report["model"] = model.to_dict()
         final = model
@@ -295,11 +379,14 @@ def _analyse(args: argparse.Namespace) -> int:
         if out is not None and not args.no_plots:
             from engine.doe.plots import model_plots
 
-            plots += model_plots(final, out, target=target,
-                                 optimum=None if optimum is None else optimum.coded)
+            plots += model_plots(
+                final, out, target=target, optimum=None if optimum is None else optimum.coded
+            )
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         report["plots"] = [p.name for p in plots]
-        (out / "analysis.json").write_text(json.dumps(report, indent=2), encoding="utf-8")
+        (out / "analysis.json").write_text(
+            json.dumps(_json_safe(report), indent=2, allow_nan=False), encoding="utf-8"
+        )
         print(f"\nwrote {out / 'analysis.json'}" + (f" and {len(plots)} plots" if plots else ""))
     return 0

@@ -64,8 +64,10 @@ class Confirmation:
             f"  verdict: {self.verdict}",
         ]
         if self.target is not None and self.relative_error_percent is not None:
-            lines.append(f"  relative error to the target {self.target:g}: "
-                         f"{self.relative_error_percent:.2f} %")
+            lines.append(
+                f"  relative error to the target {self.target:g}: "
+                f"{self.relative_error_percent:.2f} %"
+            )
         return "\n".join(lines)
 
 

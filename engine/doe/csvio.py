@@ -147,7 +147,7 @@ def parse_design_csv(
             raise DoeError(name, "column appears more than once")
     index = {name: i for i, name in enumerate(header)}
     for r, row in enumerate(data, start=1):
-        if len(row) > len(header) and any(c.strip() for c in row[len(header):]):
+        if len(row) > len(header) and any(c.strip() for c in row[len(header) :]):
             raise DoeError(source, f"row {r}: more cells than header columns")
 
     def column(name: str) -> list[str]:
@@ -188,8 +188,8 @@ def parse_design_csv(
     ).T
     for j, f in enumerate(factors):
         if np.isnan(natural[:, j]).any():
-            row = int(np.flatnonzero(np.isnan(natural[:, j]))[0]) + 1
-            raise DoeError(f.name, f"row {row}: factor value missing")
+            bad = int(np.flatnonzero(np.isnan(natural[:, j]))[0]) + 1
+            raise DoeError(f.name, f"row {bad}: factor value missing")
     # Snap binary noise so that replicated points compare equal (pure error groups).
     coded = np.round(coded_matrix(factors, natural), 10) + 0.0
     n = coded.shape[0]
@@ -211,7 +211,7 @@ def parse_design_csv(
     dummy = None
     if kind == "plackett-burman" and info.get("dummy_columns"):
         base = plackett_burman_matrix(int(info["n_runs_base"]))
-        dummy = base[(std - 1) % base.shape[0]][:, len(factors):]
+        dummy = base[(std - 1) % base.shape[0]][:, len(factors) :]
     order = np.argsort(run, kind="stable")
     return Design(
         kind=kind,

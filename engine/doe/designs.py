@@ -393,7 +393,7 @@ def plackett_burman(
     full = plackett_burman_matrix(n_runs)
     if len(fs) > n_runs - 1:
         raise DoeError("factors", f"{len(fs)} factors need more than {n_runs} runs")
-    dummy = full[:, len(fs):] if len(fs) < n_runs - 1 else None
+    dummy = full[:, len(fs) :] if len(fs) < n_runs - 1 else None
     return _finish(
         "plackett-burman",
         fs,
@@ -413,7 +413,7 @@ def plackett_burman(
 # NIST/SEMATECH e-Handbook 5.3.3.6.2): each group runs a 2^3 (or 2^2) factorial with the other
 # factors at 0. 3-5 factors use all pairs; 6 factors a partially balanced incomplete block
 # design in blocks of 3; 7 factors the balanced (Fano-plane) blocks of 3.
-_BBD_BLOCKS = {
+_BBD_BLOCKS: dict[int, list[tuple[int, ...]]] = {
     6: [(0, 1, 3), (1, 2, 4), (2, 3, 5), (0, 3, 4), (1, 4, 5), (0, 2, 5)],
     7: [(3, 4, 5), (0, 5, 6), (1, 4, 6), (0, 1, 3), (2, 3, 6), (0, 2, 4), (1, 2, 5)],
 }
@@ -422,7 +422,9 @@ _BBD_BLOCKS = {
 def box_behnken_matrix(k: int, center: int = 5) -> NDArray[np.float64]:
     """Coded Box-Behnken matrix in standard order: edge points then ``center`` centre runs."""
     k = _check_int("factors", k, 3, 7)
-    blocks = _BBD_BLOCKS.get(k) or list(itertools.combinations(range(k), 2))
+    blocks: list[tuple[int, ...]] = list(_BBD_BLOCKS.get(k, []))
+    if not blocks:
+        blocks = list(itertools.combinations(range(k), 2))
     rows = []
     for block in blocks:
         for signs in _yates((-1.0, 1.0), len(block)):
@@ -626,7 +628,7 @@ def _fractional_matrix(k: int, generators: Sequence[str]) -> tuple[NDArray[np.fl
     relation: list[tuple[float, frozenset[int]]] = []
     for r in range(1, len(words) + 1):
         for combo in itertools.combinations(words, r):
-            s, w = 1.0, frozenset()
+            s, w = 1.0, frozenset[int]()
             for sg, word in combo:
                 s *= sg
                 w = w ^ word
@@ -709,8 +711,9 @@ def latin_hypercube(
     k = len(fs)
     best, best_d = None, -math.inf
     for _ in range(candidates):
-        u = np.column_stack([(rng.permutation(n_runs) + rng.random(n_runs)) / n_runs
-                             for _ in range(k)])
+        u = np.column_stack(
+            [(rng.permutation(n_runs) + rng.random(n_runs)) / n_runs for _ in range(k)]
+        )
         c = 2.0 * u - 1.0
         diff = c[:, None, :] - c[None, :, :]
         d = np.sqrt((diff**2).sum(-1))

@@ -49,7 +49,7 @@ class Factor:
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip():
             raise DoeError("factor", "a factor needs a non-empty name")
-        if any(ch in self.name for ch in ",=\n\r\"") or self.name != self.name.strip():
+        if any(ch in self.name for ch in ',=\n\r"') or self.name != self.name.strip():
             raise DoeError(self.name, "a factor name may not contain ',', '=', quotes or padding")
         for attr in ("low", "high"):
             value = getattr(self, attr)

@@ -234,8 +234,9 @@ class FittedModel:
         for j in range(1, p):
             f, pv = f_test(float(term_ss[j]), 1)
             name = term_name(self.terms[j])
-            rows.append(AnovaRow(self._source(j), float(term_ss[j]), 1, float(term_ss[j]), f,
-                                 pv, term=name))
+            rows.append(
+                AnovaRow(self._source(j), float(term_ss[j]), 1, float(term_ss[j]), f, pv, term=name)
+            )
         self.term_rows = rows
         ss_m, df_m = ss_t - sse, p - 1
         f, pv = f_test(ss_m, df_m)
@@ -603,8 +604,13 @@ def _model_label(model: str | Sequence[str | Term]) -> str:
     if isinstance(model, str):
         key = model.strip().lower()
         if key in MODEL_ORDERS:
-            return {"mean": "Mean", "linear": "Linear", "2fi": "2FI", "quadratic": "Quadratic",
-                    "cubic": "Cubic"}[key]
+            return {
+                "mean": "Mean",
+                "linear": "Linear",
+                "2fi": "2FI",
+                "quadratic": "Quadratic",
+                "cubic": "Cubic",
+            }[key]
     return "Custom"
 
 

@@ -120,15 +120,19 @@ class TargetOptimum:
         nat = self.natural
         for j, name in enumerate(self.factor_names):
             rows.append([name, f"{self.coded[j]:.4f}", "" if nat is None else f"{nat[name]:.6g}"])
-        pred = ", ".join(f"{r} = {p:.4f} (target {t:g})" for r, p, t in
-                         zip(self.responses, self.prediction, self.targets, strict=True))
+        pred = ", ".join(
+            f"{r} = {p:.4f} (target {t:g})"
+            for r, p, t in zip(self.responses, self.prediction, self.targets, strict=True)
+        )
         status = "" if self.reached else " -- target NOT reachable inside the region"
-        return "\n".join([
-            f"Optimum for the target{status}: {pred}; desirability "
-            f"{self.desirability[self.chosen]:.4f}",
-            f"Rule: {self.rule}; {len(self.desirability)} sampled settings on the contour",
-            table(["Factor", "coded", "natural"], rows),
-        ])
+        return "\n".join(
+            [
+                f"Optimum for the target{status}: {pred}; desirability "
+                f"{self.desirability[self.chosen]:.4f}",
+                f"Rule: {self.rule}; {len(self.desirability)} sampled settings on the contour",
+                table(["Factor", "coded", "natural"], rows),
+            ]
+        )
 
 
 def _as_list(x: Any) -> list:
@@ -175,12 +179,13 @@ def optimise_to_target(
     if weights_v.shape != (r,) or np.any(weights_v <= 0):
         raise DoeError("weights", "one positive weight per response")
     if limits is None:
-        lims = [(min(float(m.y.min()), t), max(float(m.y.max()), t))
-                for m, t in zip(models, targets, strict=True)]
+        lims = [
+            (min(float(m.y.min()), t), max(float(m.y.max()), t))
+            for m, t in zip(models, targets, strict=True)
+        ]
     else:
         lims = [(float(a), float(b)) for a, b in limits]
-        if len(lims) != r or any(not a <= t <= b for (a, b), t in zip(lims, targets,
-                                                                      strict=True)):
+        if len(lims) != r or any(not a <= t <= b for (a, b), t in zip(lims, targets, strict=True)):
             raise DoeError("limits", "one (low, high) per response, bracketing its target")
     scale = np.array([max(b - a, 1e-12) for a, b in lims])
     tgt = np.array(targets)
@@ -199,8 +204,9 @@ def optimise_to_target(
         return np.column_stack([m.predict(x) for m in models])
 
     def overall_d(pred: NDArray[np.float64]) -> NDArray[np.float64]:
-        ds = np.column_stack([desirability_target(pred[:, i], lims[i][0], tgt[i], lims[i][1])
-                              for i in range(r)])
+        ds = np.column_stack(
+            [desirability_target(pred[:, i], lims[i][0], tgt[i], lims[i][1]) for i in range(r)]
+        )
         with np.errstate(divide="ignore"):
             logd = np.where(ds > 0, np.log(np.maximum(ds, 1e-300)), -np.inf)
         return np.exp((logd * weights_v).sum(axis=1) / weights_v.sum())
@@ -235,9 +241,13 @@ def optimise_to_target(
 
     if reached:
         # Polish: nearest point to the reference on the contour inside the box.
-        cons = [{"type": "eq", "fun": (lambda z, i=i: float((models[i].predict(z[None])[0]
-                                                                 - tgt[i]) / scale[i]))}
-                for i in range(r)]
+        cons = [
+            {
+                "type": "eq",
+                "fun": (lambda z, i=i: float((models[i].predict(z[None])[0] - tgt[i]) / scale[i])),
+            }
+            for i in range(r)
+        ]
         sol = optimize.minimize(
             lambda z: float(((z - ref) ** 2).sum()),
             cand[best],
@@ -249,9 +259,10 @@ def optimise_to_target(
         )
         z = np.clip(sol.x, -bounds, bounds)
         zpred = predict(z[None])[0]
-        if np.all(np.abs(zpred - tgt) <= tolerance * scale) and np.linalg.norm(z - ref) < dist[
-            best
-        ] - 1e-12:
+        if (
+            np.all(np.abs(zpred - tgt) <= tolerance * scale)
+            and np.linalg.norm(z - ref) < dist[best] - 1e-12
+        ):
             cand = np.vstack([cand, z])
             dist = np.append(dist, np.linalg.norm(z - ref))
             best = cand.shape[0] - 1

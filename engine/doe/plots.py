@@ -43,8 +43,9 @@ def _save(fig: Figure, path: str | Path) -> Path:
     return p
 
 
-def _effects(result: ScreeningResult | FittedModel) -> tuple[list[str], NDArray, NDArray, float,
-                                                              float]:
+def _effects(
+    result: ScreeningResult | FittedModel,
+) -> tuple[list[str], NDArray, NDArray, float, float]:
     """(names, |t| values, signed effects, t limit, Bonferroni limit)."""
     if isinstance(result, ScreeningResult):
         names = [f"{l}-{n}" for l, n in zip(result.labels, result.factor_names, strict=True)]
@@ -57,8 +58,13 @@ def _effects(result: ScreeningResult | FittedModel) -> tuple[list[str], NDArray,
             raise DoeError("model", "no residual df or no terms: no t-values to chart")
         t_lim = float(stats.t.ppf(1 - result.alpha / 2, df))
         bonf = float(stats.t.ppf(1 - result.alpha / (2 * m), df))
-        return ([c.term for c in coefs], np.abs([c.t for c in coefs]),
-                np.array([2 * c.estimate for c in coefs]), t_lim, bonf)
+        return (
+            [c.term for c in coefs],
+            np.abs([c.t for c in coefs]),
+            np.array([2 * c.estimate for c in coefs]),
+            t_lim,
+            bonf,
+        )
     raise DoeError("result", "expected a ScreeningResult or FittedModel")
 
 
@@ -71,8 +77,7 @@ def pareto_chart_figure(result: ScreeningResult | FittedModel) -> Figure:
     ax = fig.add_subplot()
     colors = ["tab:orange" if eff[i] > 0 else "tab:blue" for i in order]
     ax.bar(range(len(order)), t[order], color=colors)
-    ax.set_xticks(range(len(order)), [names[i] for i in order], rotation=45, ha="right",
-                  fontsize=8)
+    ax.set_xticks(range(len(order)), [names[i] for i in order], rotation=45, ha="right", fontsize=8)
     ax.axhline(t_lim, color="k", lw=1, ls="--", label=f"t limit {t_lim:.3g}")
     ax.axhline(bonf, color="r", lw=1, ls=":", label=f"Bonferroni limit {bonf:.3g}")
     ax.set_ylabel("|t-value of effect|")
@@ -210,8 +215,10 @@ def _grid(
         xi, xj = fi.to_natural(gi), fj.to_natural(gj)
         labels = [f"{LETTERS[i]}: {fi.name}", f"{LETTERS[j]}: {fj.name}"]
     else:
-        labels = [f"{LETTERS[i]}: {model.factor_names[i]} (coded)",
-                  f"{LETTERS[j]}: {model.factor_names[j]} (coded)"]
+        labels = [
+            f"{LETTERS[i]}: {model.factor_names[i]} (coded)",
+            f"{LETTERS[j]}: {model.factor_names[j]} (coded)",
+        ]
     return i, j, xi, xj, z, base, g, labels
 
 
@@ -241,8 +248,15 @@ def contour_plot_figure(
         ax.clabel(tc, fmt=f"target {target:g}", fontsize=8)
     if optimum is not None:
         o = np.asarray(optimum, dtype=float).reshape(model.k)
-        ax.plot(_to_axes(model, i, o[i]), _to_axes(model, j, o[j]), marker="*", ms=16,
-                color="r", mec="w", label="optimum")
+        ax.plot(
+            _to_axes(model, i, o[i]),
+            _to_axes(model, j, o[j]),
+            marker="*",
+            ms=16,
+            color="r",
+            mec="w",
+            label="optimum",
+        )
         ax.legend(fontsize=8, loc="upper left")
     ax.set_xlabel(labels[0])
     ax.set_ylabel(labels[1])
@@ -270,8 +284,14 @@ def surface_plot_figure(
         ax.contour(xi, xj, z, levels=[target], colors="r", linewidths=2.0, offset=None)
     if optimum is not None:
         o = np.asarray(optimum, dtype=float).reshape(model.k)
-        ax.scatter([_to_axes(model, i, o[i])], [_to_axes(model, j, o[j])],
-                   [float(model.predict(o[None])[0])], color="r", s=60, marker="*")
+        ax.scatter(
+            [_to_axes(model, i, o[i])],
+            [_to_axes(model, j, o[j])],
+            [float(model.predict(o[None])[0])],
+            color="r",
+            s=60,
+            marker="*",
+        )
     ax.set_xlabel(labels[0], fontsize=8)
     ax.set_ylabel(labels[1], fontsize=8)
     ax.set_zlabel(model.response, fontsize=8)
@@ -343,31 +363,59 @@ def residuals_vs_run(model: FittedModel, path: str | Path) -> Path:
     return _save(residuals_vs_run_figure(model), path)
 
 
-def contour_plot(model: FittedModel, path: str | Path, pair: Sequence[int | str] = (0, 1),
-                 hold: ArrayLike | None = None, target: float | None = None,
-                 optimum: ArrayLike | Mapping[str, float] | None = None, **kw: Any) -> Path:
+def contour_plot(
+    model: FittedModel,
+    path: str | Path,
+    pair: Sequence[int | str] = (0, 1),
+    hold: ArrayLike | None = None,
+    target: float | None = None,
+    optimum: ArrayLike | Mapping[str, float] | None = None,
+    **kw: Any,
+) -> Path:
     """Write :func:`contour_plot_figure` as PNG (``optimum`` coded or natural mapping)."""
-    return _save(contour_plot_figure(model, pair, hold, target, _optimum_coded(model, optimum),
-                                     **kw), path)
+    return _save(
+        contour_plot_figure(model, pair, hold, target, _optimum_coded(model, optimum), **kw), path
+    )
 
 
-def surface_plot(model: FittedModel, path: str | Path, pair: Sequence[int | str] = (0, 1),
-                 hold: ArrayLike | None = None, target: float | None = None,
-                 optimum: ArrayLike | Mapping[str, float] | None = None, **kw: Any) -> Path:
+def surface_plot(
+    model: FittedModel,
+    path: str | Path,
+    pair: Sequence[int | str] = (0, 1),
+    hold: ArrayLike | None = None,
+    target: float | None = None,
+    optimum: ArrayLike | Mapping[str, float] | None = None,
+    **kw: Any,
+) -> Path:
     """Write :func:`surface_plot_figure` as PNG."""
-    return _save(surface_plot_figure(model, pair, hold, target, _optimum_coded(model, optimum),
-                                     **kw), path)
+    return _save(
+        surface_plot_figure(model, pair, hold, target, _optimum_coded(model, optimum), **kw), path
+    )
 
 
-def ascent_path_plot(plan: AscentPlan, path: str | Path, responses: Sequence[float] | None = None,
-                     target: float | None = None, chosen: int | None = None) -> Path:
+def ascent_path_plot(
+    plan: AscentPlan,
+    path: str | Path,
+    responses: Sequence[float] | None = None,
+    target: float | None = None,
+    chosen: int | None = None,
+) -> Path:
     """Write :func:`ascent_path_plot_figure` as PNG."""
     return _save(ascent_path_plot_figure(plan, responses, target, chosen), path)
 
 
 #: Plot kinds of :func:`plot_figure`.
-PLOT_KINDS = ("pareto", "half-normal", "predicted-vs-actual", "residuals-normal",
-              "residuals-vs-predicted", "residuals-vs-run", "contour", "surface", "path")
+PLOT_KINDS = (
+    "pareto",
+    "half-normal",
+    "predicted-vs-actual",
+    "residuals-normal",
+    "residuals-vs-predicted",
+    "residuals-vs-run",
+    "contour",
+    "surface",
+    "path",
+)
 
 
 def plot_figure(
@@ -385,6 +433,7 @@ def plot_figure(
     """Build the plot ``kind`` (see :data:`PLOT_KINDS`) from what it needs: ``screening`` or
     ``model`` for pareto/half-normal, ``model`` for the residual and surface plots, ``plan``
     (and ``responses``) for the path. ``optimum``: coded (k,) or natural mapping."""
+
     def need(obj: Any, what: str) -> Any:
         if obj is None:
             raise DoeError("plot", f"plot {kind!r} needs {what}")
@@ -394,8 +443,9 @@ def plot_figure(
         src = screening if screening is not None else need(model, "a screening or a model")
         return pareto_chart_figure(src) if kind == "pareto" else half_normal_plot_figure(src)
     if kind == "path":
-        return ascent_path_plot_figure(need(plan, "a steepest-ascent plan"), responses, target,
-                                       chosen)
+        return ascent_path_plot_figure(
+            need(plan, "a steepest-ascent plan"), responses, target, chosen
+        )
     builders = {
         "predicted-vs-actual": predicted_vs_actual_figure,
         "residuals-normal": residual_normal_plot_figure,
@@ -443,8 +493,14 @@ def model_plots(
         for b in range(a + 1, len(in_model)):
             i, j = in_model[a], in_model[b]
             tag = f"{LETTERS[i]}{LETTERS[j]}"
-            files.append(contour_plot(model, out / f"contour_{tag}.png", (i, j), target=target,
-                                      optimum=optimum))
-            files.append(surface_plot(model, out / f"surface_{tag}.png", (i, j), target=target,
-                                      optimum=optimum))
+            files.append(
+                contour_plot(
+                    model, out / f"contour_{tag}.png", (i, j), target=target, optimum=optimum
+                )
+            )
+            files.append(
+                surface_plot(
+                    model, out / f"surface_{tag}.png", (i, j), target=target, optimum=optimum
+                )
+            )
     return files

@@ -20,8 +20,9 @@ from engine.doe.model import FittedModel
 from engine.doe.terms import Term, contains, model_terms, sort_terms, term_name
 
 
-def refit(model: FittedModel, terms: Sequence[str | Term], model_name: str | None = None
-          ) -> FittedModel:
+def refit(
+    model: FittedModel, terms: Sequence[str | Term], model_name: str | None = None
+) -> FittedModel:
     """The same data and settings fitted with another term list (intercept implied)."""
     return FittedModel(
         coded=model.coded,
@@ -72,8 +73,13 @@ def reduce_backward(
         remaining = [t for t in terms if t != drop]
         nxt = refit(current, remaining, _reduced_name(model.model_name))
         nxt.history.append(
-            {"action": "removed", "term": term_name(drop), "p": p, "alpha": alpha,
-             "rule": "backward" + (" (hierarchical)" if hierarchy else "")}
+            {
+                "action": "removed",
+                "term": term_name(drop),
+                "p": p,
+                "alpha": alpha,
+                "rule": "backward" + (" (hierarchical)" if hierarchy else ""),
+            }
         )
         current = nxt
 

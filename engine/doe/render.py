@@ -61,8 +61,9 @@ def table(headers: Sequence[str], rows: Sequence[Sequence[Any]], align: str | No
     align = align or ("l" + "r" * (len(headers) - 1))
     lines = []
     for n, r in enumerate(cells):
-        parts = [c.ljust(w) if a == "l" else c.rjust(w) for c, w, a in zip(r, widths, align,
-                                                                          strict=True)]
+        parts = [
+            c.ljust(w) if a == "l" else c.rjust(w) for c, w, a in zip(r, widths, align, strict=True)
+        ]
         lines.append("  ".join(parts).rstrip())
         if n == 0:
             lines.append("  ".join("-" * w for w in widths))
@@ -71,9 +72,12 @@ def table(headers: Sequence[str], rows: Sequence[Sequence[Any]], align: str | No
 
 def design_table(design: Design, digits: int = 6) -> str:
     nat = design.natural
-    headers = ["Run", "Std", "Type", *[f"{l}:{n}" for l, n in zip(design.labels,
-                                                                  design.factor_names,
-                                                                  strict=True)]]
+    headers = [
+        "Run",
+        "Std",
+        "Type",
+        *[f"{l}:{n}" for l, n in zip(design.labels, design.factor_names, strict=True)],
+    ]
     headers += list(design.responses)
     rows = []
     for i in range(design.n_runs):
@@ -81,8 +85,13 @@ def design_table(design: Design, digits: int = 6) -> str:
         for v in design.responses.values():
             resp.append("" if not math.isfinite(v[i]) else f"{v[i]:.{digits}g}")
         rows.append(
-            [int(design.run_order[i]), int(design.std_order[i]), design.point_types[i],
-             *[f"{x:.{digits}g}" for x in nat[i]], *resp]
+            [
+                int(design.run_order[i]),
+                int(design.std_order[i]),
+                design.point_types[i],
+                *[f"{x:.{digits}g}" for x in nat[i]],
+                *resp,
+            ]
         )
     head = f"{design.kind} design: {design.n_runs} runs, {design.k} factors"
     return head + "\n" + table(headers, rows, "rrl" + "r" * (len(headers) - 3))
@@ -135,11 +144,25 @@ def model_report(model: FittedModel) -> str:
         "",
         "Coefficients in terms of coded factors",
         table(
-            ["Factor", "Coefficient Estimate", "df", "Standard Error", "95% CI Low",
-             "95% CI High", "VIF"],
             [
-                [c.term, fmt(c.estimate, 4), c.df, fmt(c.se, 4), fmt(c.ci_low, 4),
-                 fmt(c.ci_high, 4), fmt(c.vif, 4)]
+                "Factor",
+                "Coefficient Estimate",
+                "df",
+                "Standard Error",
+                "95% CI Low",
+                "95% CI High",
+                "VIF",
+            ],
+            [
+                [
+                    c.term,
+                    fmt(c.estimate, 4),
+                    c.df,
+                    fmt(c.se, 4),
+                    fmt(c.ci_low, 4),
+                    fmt(c.ci_high, 4),
+                    fmt(c.vif, 4),
+                ]
                 for c in model.coefficients
             ],
         ),
@@ -153,8 +176,9 @@ def model_report(model: FittedModel) -> str:
             "Final equation in terms of actual factors (SI units)",
             f"  {model.response} = {model.equation_natural()}",
         ]
-    legend = ", ".join(f"{l} = {n}" for l, n in zip(model.factor_labels, model.factor_names,
-                                                    strict=True))
+    legend = ", ".join(
+        f"{l} = {n}" for l, n in zip(model.factor_labels, model.factor_names, strict=True)
+    )
     parts += ["", f"Factors: {legend}"]
     if model.history:
         parts += ["", "Model reduction"]

@@ -60,8 +60,9 @@ class ScreeningResult:
     @property
     def percent_contribution(self) -> NDArray[np.float64]:
         """SS_j / SS_total * 100."""
-        return 100.0 * self.ss / self.ss_total if self.ss_total > 0 else np.full_like(self.ss,
-                                                                                      np.nan)
+        return (
+            100.0 * self.ss / self.ss_total if self.ss_total > 0 else np.full_like(self.ss, np.nan)
+        )
 
     @property
     def significant(self) -> list[str]:
@@ -105,8 +106,7 @@ class ScreeningResult:
             "alpha": self.alpha,
             "intercept": self.intercept,
             "effects": rows,
-            "residual": {"ss": _num(self.ss_resid), "df": self.df_resid,
-                         "ms": _num(self.ms_resid)},
+            "residual": {"ss": _num(self.ss_resid), "df": self.df_resid, "ms": _num(self.ms_resid)},
             "ss_total": _num(self.ss_total),
             "t_critical": _num(self.t_critical),
             "bonferroni_t": _num(self.bonferroni_t),
@@ -122,24 +122,60 @@ class ScreeningResult:
         rows = []
         for j in np.argsort(-np.abs(self.effects)):
             rows.append(
-                [f"{self.labels[j]}-{self.factor_names[j]}", fmt(self.effects[j], 4),
-                 fmt(self.ss[j], 4), 1, fmt(self.f[j]), fmt_p(self.p[j]),
-                 fmt(self.percent_contribution[j], 2),
-                 "significant" if self.p[j] < self.alpha else ""]
+                [
+                    f"{self.labels[j]}-{self.factor_names[j]}",
+                    fmt(self.effects[j], 4),
+                    fmt(self.ss[j], 4),
+                    1,
+                    fmt(self.f[j]),
+                    fmt_p(self.p[j]),
+                    fmt(self.percent_contribution[j], 2),
+                    "significant" if self.p[j] < self.alpha else "",
+                ]
             )
         rows.append(["Residual", "", fmt(self.ss_resid, 4), self.df_resid, "", "", "", ""])
-        rows.append(["Cor Total", "", fmt(self.ss_total, 4), len(self.factor_names)
-                     + self.df_resid, "", "", "", ""])
-        head = (f"Screening (main effects, response: {self.response}; "
-                + ("F against the residual" if self.method == "anova"
-                   else "Lenth's pseudo standard error") + f"; alpha {self.alpha:g})")
+        rows.append(
+            [
+                "Cor Total",
+                "",
+                fmt(self.ss_total, 4),
+                len(self.factor_names) + self.df_resid,
+                "",
+                "",
+                "",
+                "",
+            ]
+        )
+        head = (
+            f"Screening (main effects, response: {self.response}; "
+            + (
+                "F against the residual"
+                if self.method == "anova"
+                else "Lenth's pseudo standard error"
+            )
+            + f"; alpha {self.alpha:g})"
+        )
         sig = ", ".join(self.significant) or "none"
-        return "\n".join([
-            head,
-            table(["Factor", "Effect", "Sum of Squares", "df", "F-value", "p-value",
-                   "% contribution", ""], rows, "lrrrrrrl"),
-            f"Significant at alpha {self.alpha:g}: {sig}",
-        ])
+        return "\n".join(
+            [
+                head,
+                table(
+                    [
+                        "Factor",
+                        "Effect",
+                        "Sum of Squares",
+                        "df",
+                        "F-value",
+                        "p-value",
+                        "% contribution",
+                        "",
+                    ],
+                    rows,
+                    "lrrrrrrl",
+                ),
+                f"Significant at alpha {self.alpha:g}: {sig}",
+            ]
+        )
 
 
 def lenth_pse(contrasts: ArrayLike) -> float:
@@ -185,14 +221,15 @@ def screening_analysis(
         f = np.array([r.f for r in model.term_rows])
         p = np.array([r.p for r in model.term_rows])
         t = b / np.array([c.se for c in model.coefficients[1:]])
-        df_t = model.df_resid
+        df_t: float = model.df_resid
     else:
         contrasts = list(effects)
         if design is not None and design.dummy is not None:
             d = design.dummy
             # effects of the dummy columns: 2 x their regression coefficient on y
-            dummy_b = np.linalg.lstsq(np.column_stack([np.ones(len(model.y)), d]), model.y,
-                                      rcond=None)[0][1:]
+            dummy_b = np.linalg.lstsq(
+                np.column_stack([np.ones(len(model.y)), d]), model.y, rcond=None
+            )[0][1:]
             contrasts += list(2.0 * dummy_b)
         pse = lenth_pse(contrasts)
         df_t = max(len(contrasts) / 3.0, 1.0)

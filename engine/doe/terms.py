@@ -96,8 +96,10 @@ def model_terms(model: str | Sequence[str | Term], k: int) -> list[Term]:
         if order >= 1:
             terms += unit
         if order >= 2:
-            terms += [tuple(a + b for a, b in zip(unit[i], unit[j], strict=True))
-                      for i, j in itertools.combinations(range(k), 2)]
+            terms += [
+                tuple(a + b for a, b in zip(unit[i], unit[j], strict=True))
+                for i, j in itertools.combinations(range(k), 2)
+            ]
         if order >= 3:
             terms += [tuple(2 * u for u in unit[j]) for j in range(k)]
         if order >= 4:
@@ -123,8 +125,10 @@ def _all_terms_of_degree(d: int, k: int) -> Iterable[Term]:
 
 def sort_terms(terms: Iterable[Term]) -> list[Term]:
     """Design-Expert display order: by degree, then pure powers after mixed terms of a degree."""
+
     def key(t: Term) -> tuple:
         return (term_degree(t), max(t, default=0), [-e for e in t])
+
     return sorted(set(terms), key=key)
 
 
