@@ -616,7 +616,7 @@ def _model_label(model: str | Sequence[str | Term]) -> str:
 
 def fit_model(
     coded_X: ArrayLike | Any,
-    y: ArrayLike | None = None,
+    y: ArrayLike | str | None = None,
     model: str | Sequence[str | Term] = "quadratic",
     factor_names: Sequence[str] | None = None,
     *,
