@@ -145,4 +145,4 @@ def parse_assignment(text: str) -> tuple[str, float]:
         raise ParameterError(
             name, "unknown parameter; known names: " + ", ".join(sorted(PARAMETER_SPECS))
         )
-    return name, PARAMETER_SPECS[name].check(raw.strip())
+    return name, PARAMETER_SPECS[name].check(raw.strip())  # type: ignore[arg-type]

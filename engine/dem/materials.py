@@ -102,7 +102,8 @@ class ModelSpec:
     def from_mapping(cls, spec: Mapping[str, object] | None) -> ModelSpec:
         spec = dict(spec or {})
         options = dict(MODEL_OPTIONS_DEFAULTS)
-        options.update({k: float(v) for k, v in dict(spec.pop("options", {}) or {}).items()})
+        given: Mapping[str, object] = spec.pop("options", None) or {}  # type: ignore[assignment]
+        options.update({k: float(v) for k, v in given.items()})  # type: ignore[arg-type]
         for key in options:
             if key not in MODEL_OPTIONS_DEFAULTS:
                 raise ParameterError(

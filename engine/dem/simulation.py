@@ -60,7 +60,7 @@ def random_quaternions(rng: np.random.Generator, n: int) -> np.ndarray:
     return q[:, [3, 0, 1, 2]]  # reorder so that w leads
 
 
-def quat_to_matrix(q: Sequence[float]) -> np.ndarray:
+def quat_to_matrix(q: Sequence[float] | np.ndarray) -> np.ndarray:
     out = np.empty((3, 3))
     K.quat_to_matrix(np.asarray(q, dtype=np.float64), out)
     return out
@@ -141,7 +141,7 @@ class Simulation:
         self.b_force = grow(g(self, "b_force", None), (nb_cap, 3))
         self.b_torque = grow(g(self, "b_torque", None), (nb_cap, 3))
         self.b_roll = grow(g(self, "b_roll", None), nb_cap)
-        old_ns_cap = self.s_radius.shape[0] if hasattr(self, "s_radius") else 0
+        old_ns_cap = int(g(self, "s_radius").shape[0]) if hasattr(self, "s_radius") else 0
         if ns_cap != old_ns_cap:
             self.s_local = grow(g(self, "s_local", None), (ns_cap, 3))
             self.s_radius = grow(g(self, "s_radius", None), ns_cap)
@@ -162,11 +162,12 @@ class Simulation:
         self.p_key = np.full(cap, np.iinfo(np.int64).max, dtype=np.int64)
         self.p_hist = np.zeros((cap, 3))
         self.p_roll = np.zeros((cap, 3))
-        if old[0] is not None and n > 0:
+        if n > 0:
             for new, o in zip(
                 (self.p_i, self.p_j, self.p_key, self.p_hist, self.p_roll), old, strict=True
             ):
-                new[:n] = o[:n]
+                if o is not None:
+                    new[:n] = o[:n]
 
     def _alloc_walls(self, nw: int) -> None:
         ns_cap = self.s_radius.shape[0]
@@ -210,10 +211,10 @@ class Simulation:
         self,
         template: ClumpTemplate,
         material: str,
-        position: Sequence[float],
-        quaternion: Sequence[float] = (1.0, 0.0, 0.0, 0.0),
-        velocity: Sequence[float] = (0.0, 0.0, 0.0),
-        angular_velocity: Sequence[float] = (0.0, 0.0, 0.0),
+        position: Sequence[float] | np.ndarray,
+        quaternion: Sequence[float] | np.ndarray = (1.0, 0.0, 0.0, 0.0),
+        velocity: Sequence[float] | np.ndarray = (0.0, 0.0, 0.0),
+        angular_velocity: Sequence[float] | np.ndarray = (0.0, 0.0, 0.0),
         scale: float = 1.0,
         fixed: bool = False,
     ) -> int:
