@@ -49,7 +49,8 @@ def _model_spec(model: str) -> str | list[str]:
     named = {"mean", "linear", "2fi", "quadratic", "cubic"}
     if model.strip().lower() in named:
         return model.strip().lower()
-    return [t.strip() for t in model.split(",") if t.strip()]
+    terms = [t.strip() for t in model.split(",") if t.strip()]
+    return terms or "mean"  # every term removed: the mean model
 
 
 def ascent_of(session: Session, study: Study, target: float,

@@ -40,6 +40,9 @@ def add_calibrate_arguments(p: argparse.ArgumentParser) -> None:
                         "3 confirmation runs (12 + 5 + 15 + 3 = 35 runs instead of 40)")
     p.add_argument("--reference", default=None,
                    help="tie-break the optimum towards this parameter set (e.g. study-measured)")
+    p.add_argument("--scene", action="append", default=[], metavar="SETTING=VALUE",
+                   help="change a preset setting of the engine's scene (e.g. "
+                        "cylinder_height_mm=60 for a smaller, faster pile); repeatable")
     p.add_argument("--resume", type=int, default=None, help="follow an existing calibration")
     p.add_argument("--workers", type=int, default=None,
                    help="embedded server: local worker processes (DEMCAL_WORKERS; 2)")
@@ -63,7 +66,24 @@ def calibration_body(args: argparse.Namespace) -> dict[str, Any]:
         "box_behnken": {"center": center, "alpha": args.alpha},
         "optimum": {"reference": args.reference},
         "confirmation": {"replicates": conf},
+        "overrides": scene_overrides(args.scene) or None,
     }
+
+
+def scene_overrides(items: list[str]) -> dict[str, Any]:
+    """``["cylinder_height_mm=60", ...]`` -> ``{"cylinder_height_mm": 60.0}`` (numbers where
+    they parse; the engine checks names and ranges when the scene is built)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise SystemExit(f"demcal calibrate: --scene expects SETTING=VALUE, got {item!r}")
+        try:
+            value: Any = float(raw) if any(c in raw for c in ".eE") else int(raw)
+        except ValueError:
+            value = raw
+        out[key.strip()] = value
+    return out
 
 
 def calibrate_main(args: argparse.Namespace) -> int:
@@ -184,8 +204,8 @@ def _plots(client: Any, cal: Any, out: Path, target: float) -> None:
         _try_write(out / "steepest_ascent_path.png",
                    lambda: client.study_plot(studies["steepest_ascent"], "path", target=target))
     terms = cal.summary.get("terms")
-    if "box_behnken" in studies and terms:
-        sid, model = studies["box_behnken"], ",".join(terms)
+    if "box_behnken" in studies and terms is not None:
+        sid, model = studies["box_behnken"], ",".join(terms) or "mean"
         for kind in ("predicted-vs-actual", "residuals-normal", "residuals-vs-predicted",
                      "residuals-vs-run"):
             _try_write(out / f"box_behnken_{kind}.png",

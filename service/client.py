@@ -88,15 +88,15 @@ class Client:
             raise ApiError(r.status_code, detail)
         return r
 
-    def _get(self, path: str, model: type[M], **params: Any) -> M:
+    def _get(self, path: str, schema: type[M], /, **params: Any) -> M:
         clean = {k: v for k, v in params.items() if v is not None}
-        return model.model_validate(self.request("GET", path, params=clean).json())
+        return schema.model_validate(self.request("GET", path, params=clean).json())
 
-    def _post(self, path: str, model: type[M], body: Any = None,
+    def _post(self, path: str, schema: type[M], body: Any = None,
               idempotency_key: str | None = None) -> M:
         headers = {"Idempotency-Key": idempotency_key} if idempotency_key else {}
         r = self.request("POST", path, json=body if body is not None else {}, headers=headers)
-        return model.model_validate(r.json())
+        return schema.model_validate(r.json())
 
     def _bytes(self, path: str, **params: Any) -> bytes:
         clean = {k: v for k, v in params.items() if v is not None}

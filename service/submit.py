@@ -32,6 +32,23 @@ def resolve_model(model: Mapping[str, Any] | None) -> dict[str, Any] | None:
         raise InvalidInput(exc.field, exc.message, loc=tuple(exc.field.split(".", 1))) from None
 
 
+def check_overrides(preset: str, overrides: Mapping[str, Any] | None) -> dict[str, Any] | None:
+    """Validate scene-setting overrides with the engine's own rules (422 when refused).
+
+    Only then does the API process import the scene module (and so numba); plain submissions
+    never do.
+    """
+    if not overrides:
+        return None
+    from engine.scenes.stacking import resolve_settings
+
+    try:
+        resolve_settings(preset, overrides)
+    except ParameterError as exc:
+        raise InvalidInput(exc.field, exc.message, loc=("overrides", exc.field)) from None
+    return dict(overrides)
+
+
 def stacking_payload(parameters: Mapping[str, float], preset: str, seed: int,
                      model: Mapping[str, Any] | None = None,
                      overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
@@ -42,7 +59,7 @@ def stacking_payload(parameters: Mapping[str, float], preset: str, seed: int,
         "seed": int(seed),
         "engine_version": ENGINE_VERSION,
         "model": resolve_model(model),
-        "overrides": dict(overrides) if overrides else None,
+        "overrides": check_overrides(preset, overrides),
     }
 
 

@@ -172,7 +172,8 @@ def _bbd_study(session: Session, settings: Settings, cal: Calibration,
 
 
 def _model_choice(req: CalibrationCreate, terms: list[str]) -> ModelChoice:
-    return ModelChoice(model=",".join(terms), reduce="none", alpha=req.box_behnken.alpha)
+    return ModelChoice(model=",".join(terms) or "mean", reduce="none",
+                       alpha=req.box_behnken.alpha)
 
 
 # -- decisions -------------------------------------------------------------------------------
