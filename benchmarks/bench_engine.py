@@ -174,7 +174,11 @@ def bench_peer(phases: str, seed: int) -> dict:
     after = stages[1:]
     wall_after = sum(s["wall_s"] for s in after)
     sim_time = sim.steps * sim.dt
-    sp, sr, _ = sim.sphere_state()
+    sp, sr, sb = sim.sphere_state()
+    # clumps still up on the lifted tube (centre above its original rim), and the pile without
+    act = sim.active()
+    high = act[sim.b_pos[act, 2] > 0.16]
+    low = ~np.isin(sb, high)
     return {
         "scenario": f"peer-{phases}", "compile_s": compile_s, "build_s": build_s,
         "total_wall_s": total, "sim_time_s": sim_time, "wall_per_sim_s": total / sim_time,
@@ -184,7 +188,8 @@ def bench_peer(phases: str, seed: int) -> dict:
                                           if wall_after > 0 else 0.0),
         "stages": stages, "n_bodies": inserted, "n_lost": lost,
         "n_on_plate": int(sim.active().size),
-        "pile_top_mm": float((sp[:, 2] + sr).max() * 1000) if sp.size else 0.0,
+        "n_carried_up": int(high.size),
+        "pile_top_mm": float((sp[low, 2] + sr[low]).max() * 1000) if low.any() else 0.0,
         "pair_rebuilds": int(sim.stats[K.STAT_REBUILDS]),
         "peak_rss_mib": peak_rss_mib(),
     }
@@ -218,13 +223,33 @@ def parse_liggghts_log(path: str | Path, dt: float = PEER_DT) -> dict:
     total = sum(s["wall_s"] for s in stages)
     sim_time = sum(s["sim_s"] for s in stages)
     wall_after = sum(s["wall_s"] for s in after)
+    extra: dict = {}
+    dump = Path(path).with_name(Path(path).stem + "_final.dump")  # the deck's ${outp}_final
+    if dump.exists():
+        extra = _dump_summary(dump)
     return {
+        **extra,
         "scenario": "liggghts", "total_wall_s": total, "sim_time_s": sim_time,
         "wall_per_sim_s": total / sim_time if sim_time else math.nan,
         "sphere_steps_per_s_after_fill": (sum(s["sphere_steps"] for s in after) / wall_after
                                           if wall_after else math.nan),
         "stages": stages, "atoms_end": stages[-1]["atoms"],
     }
+
+
+def _dump_summary(path: Path) -> dict:
+    """Highest sphere top (mm) and spheres above z 0.16 m in a LIGGGHTS custom dump with
+    columns id type radius x y z ... (the deck's final dump)."""
+    lines = path.read_text().splitlines()
+    start = next(k for k, ln in enumerate(lines) if ln.startswith("ITEM: ATOMS")) + 1
+    cols = lines[start - 1].split()[2:]
+    iz, ir = cols.index("z"), cols.index("radius")
+    rows = [ln.split() for ln in lines[start:] if ln.strip()]
+    z = [float(r[iz]) for r in rows]
+    top = [zz + float(r[ir]) for zz, r in zip(z, rows, strict=True)]
+    high = [k for k, zz in enumerate(z) if zz > 0.16]
+    low = [t for k, t in enumerate(top) if k not in set(high)]
+    return {"pile_top_mm": max(low) * 1000 if low else 0.0, "spheres_above_0.16m": len(high)}
 
 
 # ----------------------------------------------------------------------------- driver
@@ -260,8 +285,10 @@ def report(rec: dict) -> None:
               f"  {s['steps']:7d} steps{extra}")
     for key, label in (("n_bodies", "clumps made"), ("n_in_pile", "nuts in pile"),
                        ("n_on_plate", "clumps left at the end"), ("n_lost", "clumps lost"),
+                       ("n_carried_up", "clumps above z 0.16 m (on the tube)"),
                        ("pile_top_mm", "highest sphere top, mm"), ("angle_deg", "angle, deg"),
                        ("atoms_end", "spheres at the end"),
+                       ("spheres_above_0.16m", "spheres above z 0.16 m (on the tube)"),
                        ("peak_rss_mib", "peak memory (ru_maxrss), MiB")):
         if key in rec:
             v = rec[key]

@@ -544,8 +544,16 @@ def build_simulation(spec: Mapping[str, Any] | SceneSpec, body_capacity: int | N
 
 
 def _states(sim: Simulation, spec: SceneSpec, bodies: list[int]) -> list[BodyState]:
-    return [BodyState(index=i, template=b.template, material=b.material, **sim.body_state(k))
-            for i, (b, k) in enumerate(zip(spec.bodies, bodies, strict=True))]
+    """The state of every body (what ``Simulation.body_state`` gives, one refresh for all)."""
+    sim.refresh()
+    idx = list(bodies)
+    pos, quat = sim.b_pos[idx].tolist(), sim.b_quat[idx].tolist()
+    vel, omega = sim.b_vel[idx].tolist(), sim.b_omega[idx].tolist()
+    active = (sim.b_state[idx] != 0).tolist()
+    return [BodyState(index=i, template=b.template, material=b.material, position=pos[i],
+                      quaternion=quat[i], velocity=vel[i], angular_velocity=omega[i],
+                      active=active[i])
+            for i, b in enumerate(spec.bodies)]
 
 
 def run_scene(
