@@ -3,7 +3,8 @@ processes, a SQLite file in tmp_path, the engine's quick preset.
 
 To keep CI short the fast tests shrink the quick preset's cylinder through the engine's
 documented scene overrides (``run_stacking_angle(..., overrides=...)``: a 60 mm fill, about 45
-nuts, ~2 s a run); the ``slow`` ones run the quick preset as it is.
+nuts, 2-5 s a run); the whole ``demcal calibrate`` on that small scene (35 runs, ~90 s) and the
+runs on the quick preset as it is are marked ``slow``.
 """
 
 from __future__ import annotations
@@ -77,6 +78,38 @@ def test_small_design_over_http_both_workers_and_analysis(tmp_path: Path) -> Non
         server.stop()
 
 
+def test_server_restart_during_a_study(tmp_path: Path) -> None:
+    """Stop the server while a study's runs are queued and running; a standalone worker keeps
+    going; the restarted server has the study, its queue and its results, and analyses it."""
+    db_path = tmp_path / "demcal.sqlite"
+    server = ServerProcess(db_path, workers=0, **REAL).start()
+    worker = WorkerProcess(db_path, **REAL).start()
+    try:
+        with server.client() as c:
+            body = {
+                "design": "table", "preset": "quick", "overrides": SMALL,
+                "factors": [{"name": "nut-nut.static_friction", "low": 0.3, "high": 0.8}],
+                "table": [{"nut-nut.static_friction": v} for v in (0.3, 0.45, 0.65, 0.8)]}
+            study = c.create_study(body, idempotency_key="restart-study")
+            deadline = time.monotonic() + 300
+            while c.get_study(study.id).counts.get("succeeded", 0) < 1:
+                assert time.monotonic() < deadline, worker.log()[-2000:]
+                time.sleep(0.2)
+        server.stop()
+        time.sleep(1.0)  # the worker goes on without the API
+        server = ServerProcess(db_path, workers=0, port=server.port, **REAL).start()
+        with server.client() as c:
+            again = c.create_study(body, idempotency_key="restart-study")  # a client retry
+            assert again.id == study.id and again.n_runs == 4
+            done = c.wait_study(study.id, progress=False, timeout=300)
+            assert done.status == "succeeded" and done.counts == {"succeeded": 4}
+            fit = c.study_analysis(study.id, model="linear")
+            assert fit.result["terms"] == ["Intercept", "A"]
+    finally:
+        worker.stop()
+        server.stop()
+
+
 @pytest.mark.slow
 def test_calibrate_command_end_to_end_small_scene(tmp_path: Path) -> None:
     out = tmp_path / "report"
@@ -138,7 +171,7 @@ def test_kill9_during_a_real_simulation(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_calibrate_command_quick_preset_demo(tmp_path: Path) -> None:
-    """The README's main job (about 10-20 minutes on 2 busy cores): ``demcal calibrate --preset quick --target 39.59 --demo``."""
+    """The README's main job on the quick preset, demo size (several minutes on 2 cores)."""
     out = tmp_path / "report"
     env = process_env(tmp_path / "unused.sqlite")
     env.pop("DEMCAL_DB_PATH")
