@@ -381,6 +381,22 @@ class Client:
         data = body.model_dump(mode="json") if isinstance(body, BaseModel) else dict(body)
         return self._post("/analysis", ss.TableAnalysisPublic, data)
 
+    def wait(self, resource: Any, progress: bool = True, timeout: float | None = None,
+             poll: float = 1.0) -> Any:
+        """Wait for a simulation, study, calibration, job (or list of jobs) returned by this
+        client; returns its final state. A tqdm bar shows progress meanwhile."""
+        if isinstance(resource, s.SimulationPublic):
+            return self.wait_simulation(resource.id, progress, timeout, poll)
+        if isinstance(resource, ss.StudyPublic):
+            return self.wait_study(resource.id, progress, timeout, poll)
+        if isinstance(resource, ss.CalibrationPublic):
+            return self.wait_calibration(resource.id, progress, timeout, poll)
+        if isinstance(resource, s.JobPublic):
+            return self.wait_jobs([resource.id], progress, timeout, poll)[0]
+        if isinstance(resource, list) and all(isinstance(j, s.JobPublic) for j in resource):
+            return self.wait_jobs([j.id for j in resource], progress, timeout, poll)
+        raise TypeError(f"cannot wait for {type(resource).__name__}")
+
     # -- waiting ---------------------------------------------------------------------------
     def _wait(self, fetch: Callable[[], Any], jobs_of: Callable[[Any], list[s.JobPublic]],
               label: str, progress: bool, timeout: float | None, poll: float,

@@ -70,6 +70,8 @@ def test_typed_methods_and_errors(api) -> None:  # type: ignore[no-untyped-def]
     assert client.create_simulation(replicates=3, seed=5, idempotency_key="k").id == sim.id
     with pytest.raises(TimeoutError):
         client.wait_simulation(sim.id, progress=False, timeout=0.2, poll=0.05)
+    with pytest.raises(TimeoutError):
+        client.wait(sim, progress=True, timeout=0.2, poll=0.05)
     cancelled = client.cancel_simulation(sim.id)
     assert cancelled.status == "cancelled"
     assert client.queue().depth["cancelled"] == 3

@@ -6,6 +6,9 @@ path through the same queue is covered by ``test_service_study.py``.
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -15,7 +18,7 @@ from sqlalchemy import func, select
 
 from service.db import Database
 from service.models import Job, JobEvent, Result, Simulation
-from service.testing import ServerProcess, WorkerProcess
+from service.testing import REPO_ROOT, ServerProcess, WorkerProcess, process_env
 
 FAST = {"lease_seconds": 3, "heartbeat_seconds": 0.5, "poll_seconds": 0.1, "warm_up": False,
         "progress_seconds": 0.2}
@@ -101,6 +104,7 @@ def test_server_restart_keeps_state_and_queue(tmp_path: Path) -> None:
     server = ServerProcess(db_path, workers=0, **FAST).start()
     with server.client() as c:
         sim = c.create_simulation(replicates=2, idempotency_key="restart-sim")
+        c.cancel_simulation(sim.id)  # its runs are real simulations: not this test's business
         probes = [c.create_probe(duration_s=0.3) for _ in range(3)]
         c.create_parameter_set("kept", {"nut-nut.static_friction": 0.6})
     server.stop()
@@ -111,9 +115,9 @@ def test_server_restart_keeps_state_and_queue(tmp_path: Path) -> None:
             assert c.get_parameter_set("kept").values["nut-nut.static_friction"] == 0.6
             again = c.create_simulation(replicates=2, idempotency_key="restart-sim")
             assert again.id == sim.id and [j.id for j in again.jobs] == [j.id for j in sim.jobs]
+            assert again.status == "cancelled"
             done = c.wait_jobs([p.id for p in probes], progress=False, timeout=60)
             assert {j.status for j in done} == {"succeeded"}
-            c.cancel_simulation(sim.id)  # its jobs are simulations; not run here
     finally:
         worker.stop()
         server.stop()
@@ -158,6 +162,14 @@ def test_real_server_refuses_writes_without_the_token(tmp_path: Path, token: str
                 r = c._http.post(path, json=body)
                 assert r.status_code == 401, path
         with server.client() as c:
-            assert c.create_probe().status == "queued"
+            probe = c.create_probe()
+            assert probe.status == "queued"
+            if token is None:  # the client command line against the same server
+                out = subprocess.run(
+                    [sys.executable, "-m", "service.cli", "status", "--url", server.url],
+                    capture_output=True, text=True, env=process_env(tmp_path / "x.sqlite"),
+                    cwd=REPO_ROOT, timeout=60)
+                assert out.returncode == 0, out.stderr
+                assert json.loads(out.stdout)["queue"]["queued"] == 1
     finally:
         server.stop()
