@@ -90,6 +90,7 @@ def calibrate_main(args: argparse.Namespace) -> int:
     from service.client import Client
     from service.commands import running_server
     from service.config import get_settings
+    from service.routers.calibrations import decision_line
 
     out = Path(args.out or time.strftime("demcal-report-%Y%m%d-%H%M%S")).resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -119,30 +120,30 @@ def calibrate_main(args: argparse.Namespace) -> int:
                 if d.superseded or d.id in printed:
                     continue
                 printed.add(d.id)
-                print(_decision_text(d), flush=True)
+                print(f"{d.stage} ({d.source}): {decision_line(d.stage, d.value)}",
+                      file=sys.stderr, flush=True)
 
-        cal = client.wait_calibration(cal.id, progress=not args.quiet, on_stage=show)
+        try:
+            cal = client.wait_calibration(cal.id, progress=not args.quiet, on_stage=show)
+        except KeyboardInterrupt:
+            db = server_settings.db_path if server_settings else "the server's database"
+            print(f"\ninterrupted; continue with: demcal calibrate --resume {cal.id} "
+                  f"--db {db} --out {out}", file=sys.stderr)
+            raise
         show(cal)
-        write_report(client, cal.id, out, body, args, server_settings, health.database)
+        text = write_report(client, cal.id, out, body, args, server_settings,
+                            health.database)
+        print(text)
     status = cal.status
     print(f"\ncalibration {cal.id}: {status}" + (f" ({cal.error})" if cal.error else ""))
     print(f"report: {out}")
     return 0 if status == "succeeded" else 1
 
 
-def _decision_text(d: Any) -> str:
-    ev = d.evidence
-    title = {"screening": "Plackett-Burman screening", "steepest_ascent": "Steepest ascent",
-             "box_behnken": "Box-Behnken response surface", "optimum": "Optimum",
-             "confirmation": "Confirmation"}.get(d.stage, d.stage)
-    body = ev.get("text") or "\n\n".join(x for x in (ev.get("full_text"),
-                                                      ev.get("reduced_text")) if x)
-    return f"\n== {title} ({d.source}) ==\n{body}"
-
-
 def write_report(client: Any, calibration_id: int, out: Path, body: dict[str, Any],
-                 args: argparse.Namespace, server: Settings | None, database: str) -> None:
-    """Write the report folder: text, JSON, CSV per stage, plots, settings, DB location."""
+                 args: argparse.Namespace, server: Settings | None, database: str) -> str:
+    """Write the report folder (text, JSON, CSV per stage, plots, settings, the database's
+    location); returns the report text."""
     report = client.calibration_report(calibration_id)
     (out / "report.txt").write_text(report.text + "\n")
     (out / "report.json").write_text(report.model_dump_json(indent=2))
@@ -174,6 +175,7 @@ def write_report(client: Any, calibration_id: int, out: Path, body: dict[str, An
             _try_write(out / "confirmation_pile.png", lambda: client.job_png(c.jobs[0]))
     _plots(client, cal, out, args.target)
     print(f"wrote {len(list(out.iterdir()))} files to {out}", file=sys.stderr)
+    return report.text + f"\n\nDatabase: {database}\nReport folder: {out}"
 
 
 def _csv(path: Path, rows: list[dict[str, Any]]) -> Path:

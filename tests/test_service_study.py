@@ -142,7 +142,6 @@ def test_calibrate_command_end_to_end_small_scene(tmp_path: Path) -> None:
     print(f"calibrate --demo on the small scene: {time.monotonic() - t0:.0f} s")
 
 
-@pytest.mark.slow
 def test_kill9_during_a_real_simulation(tmp_path: Path) -> None:
     db_path = tmp_path / "demcal.sqlite"
     fast = {**REAL, "lease_seconds": 3, "heartbeat_seconds": 0.5}

@@ -219,7 +219,7 @@ def get_calibration_report(calibration_id: int, session: ReadSession) -> Calibra
                           "Model used:", ev.get("reduced_text", "")]
             else:
                 parts.append(ev.get("text", ""))
-            parts.append(f"Decision ({d.source}): {_decision_line(stage, d.value)}")
+            parts.append(f"Decision ({d.source}): {decision_line(stage, d.value)}")
         sections[stage] = section
         texts.append("\n".join(p for p in parts if p))
     return CalibrationReport(calibration=calibration_public(session, cal), sections=sections,
@@ -235,7 +235,8 @@ def _run_sheet(session: Session, study: Study) -> str:
         return ""
 
 
-def _decision_line(stage: str, v: dict[str, Any]) -> str:
+def decision_line(stage: str, v: dict[str, Any]) -> str:
+    """One line saying what was decided at ``stage``."""
     if stage == "screening":
         notes = "; ".join(v.get("notes") or [])
         return "carry on with " + ", ".join(v.get("factors", [])) + (f" ({notes})" if notes
