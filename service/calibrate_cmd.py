@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import sys
 import time
 import uuid
@@ -99,9 +100,11 @@ def calibrate_main(args: argparse.Namespace) -> int:
     with ExitStack() as stack:
         url = args.url
         if url is None:
+            quiet_logs = None if "DEMCAL_LOG_LEVEL" in os.environ else "warning"
             server_settings = get_settings(db_path=args.db_path or out / "demcal.sqlite",
                                            workers=args.workers, port=0,
-                                           lease_seconds=args.lease_seconds)
+                                           lease_seconds=args.lease_seconds,
+                                           log_level=quiet_logs)
             print(f"starting an embedded server: {server_settings.workers} worker(s), "
                   f"database {server_settings.db_path.resolve()}", file=sys.stderr)
             url = stack.enter_context(running_server(server_settings))
