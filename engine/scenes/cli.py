@@ -88,7 +88,7 @@ class ProgressLine:
         self.unit = unit
         self.tty = bool(getattr(stream, "isatty", lambda: False)())
         self.interval = interval
-        self.last_stage = None
+        self.last_stage: str | None = None
         self.last_line = -1e9
 
     def __call__(self, p: Progress) -> None:

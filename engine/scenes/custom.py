@@ -397,13 +397,13 @@ def parse_scene(data: Mapping[str, Any] | SceneSpec) -> SceneSpec:
                                  "names")
         for p in parts:
             need_material(p, f"pairs.{key}")
-    body_materials = {b.material for b in spec.bodies}
+    body_materials = {body.material for body in spec.bodies}
     contact_materials = body_materials | {w.material for w in spec.walls}
     for a in sorted(body_materials):
-        for b in sorted(contact_materials):
-            if f"{a}-{b}" not in spec.pairs and f"{b}-{a}" not in spec.pairs:
-                raise ParameterError(f"pairs.{a}-{b}",
-                                     f"missing: bodies of material {a!r} can touch {b!r}; give "
+        for c in sorted(contact_materials):
+            if f"{a}-{c}" not in spec.pairs and f"{c}-{a}" not in spec.pairs:
+                raise ParameterError(f"pairs.{a}-{c}",
+                                     f"missing: bodies of material {a!r} can touch {c!r}; give "
                                      "restitution [0.01, 1], static_friction [0, 2], "
                                      "rolling_friction [0, 1]")
     try:
@@ -512,10 +512,10 @@ def build_simulation(spec: Mapping[str, Any] | SceneSpec, body_capacity: int | N
                                        p.cohesion_energy_density)
     # material pairs that never meet (wall on wall, unused materials) only complete the table
     filler = next(iter(pairs.values()))
-    for a in materials:
-        for b in materials:
-            if (a.name, b.name) not in pairs and (b.name, a.name) not in pairs:
-                pairs[(a.name, b.name)] = filler
+    for ma in materials:
+        for mb in materials:
+            if (ma.name, mb.name) not in pairs and (mb.name, ma.name) not in pairs:
+                pairs[(ma.name, mb.name)] = filler
     sim = Simulation(materials, pairs, dt=dt, model=spec.model, gravity=spec.gravity,
                      body_capacity=body_capacity or max(16, len(spec.bodies)))
     for i, w in enumerate(spec.walls):
@@ -530,11 +530,11 @@ def build_simulation(spec: Mapping[str, Any] | SceneSpec, body_capacity: int | N
         except ParameterError as exc:
             raise ParameterError(f"walls[{i}].{exc.field.split('.')[-1]}", exc.message) from None
     bodies = []
-    for i, b in enumerate(spec.bodies):
+    for i, body in enumerate(spec.bodies):
         try:
-            bodies.append(sim.add_body(templates[b.template], b.material, b.position,
-                                       b.quaternion, b.velocity, b.angular_velocity,
-                                       scale=b.scale, fixed=b.fixed))
+            bodies.append(sim.add_body(templates[body.template], body.material, body.position,
+                                       body.quaternion, body.velocity, body.angular_velocity,
+                                       scale=body.scale, fixed=body.fixed))
         except ParameterError as exc:
             raise ParameterError(f"bodies[{i}].{exc.field}", exc.message) from None
     return sim, bodies
