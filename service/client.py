@@ -214,7 +214,7 @@ class Client:
                      max_attempts: int | None = None) -> s.JobPublic:
         """Queue a probe job (no physics): checks that workers claim and finish jobs."""
         body = s.ProbeCreate(duration_s=duration_s, fail_attempts=fail_attempts, label=label,
-                             max_attempts=max_attempts)
+                             max_attempts=max_attempts, priority=0)
         return self._post("/queue/probes", s.JobPublic, body.model_dump())
 
     def wait_jobs(self, job_ids: Iterable[int], progress: bool = True,

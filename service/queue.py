@@ -64,6 +64,11 @@ class ClaimedJob:
     worker_id: str
 
 
+def _rowcount(result: Any) -> int:
+    """Rows an UPDATE matched (``CursorResult.rowcount``)."""
+    return int(result.rowcount)
+
+
 def cache_key(kind: str, payload: Mapping[str, Any]) -> str:
     """Hash of everything that determines a job's result (sorted JSON, SHA-256)."""
     canonical = json.dumps({"kind": kind, **payload}, sort_keys=True, separators=(",", ":"))
@@ -200,10 +205,10 @@ def heartbeat(db: Database, job: ClaimedJob, lease_seconds: float) -> bool:
     """Renew the lease; False when it was lost (reclaimed or cancelled)."""
     with db.write_session() as session:
         t = now()
-        n = session.execute(
+        n = _rowcount(session.execute(
             update(Job).where(*_held(job)).values(lease_expires_at=t + lease_seconds,
                                                   heartbeat_at=t)
-        ).rowcount
+        ))
         return n == 1
 
 
@@ -212,10 +217,10 @@ def save_progress(db: Database, job: ClaimedJob, progress: Mapping[str, Any],
     """Store the job's latest progress report and renew its lease; False when the lease is lost."""
     with db.write_session() as session:
         t = now()
-        n = session.execute(
+        n = _rowcount(session.execute(
             update(Job).where(*_held(job)).values(progress=dict(progress), heartbeat_at=t,
                                                   lease_expires_at=t + lease_seconds)
-        ).rowcount
+        ))
         return n == 1
 
 
@@ -236,11 +241,11 @@ def complete(db: Database, job: ClaimedJob, payload: dict[str, Any], *,
                         created_at=t)
         session.add(result)
         session.flush()
-        n = session.execute(
+        n = _rowcount(session.execute(
             update(Job).where(*_held(job))
             .values(status=JobStatus.succeeded.value, result_id=result.id, finished_at=t,
                     lease_owner=None, lease_expires_at=None)
-        ).rowcount
+        ))
         if n != 1:  # cannot happen under BEGIN IMMEDIATE; rolled back if it does
             raise LeaseLost(f"job {job.id}: lease lost during completion")
         _event(session, job.id, "succeeded", job.worker_id, job.attempt)
@@ -261,7 +266,7 @@ def fail(db: Database, job: ClaimedJob, error: str, *, retryable: bool = True,
             values.update(status=JobStatus.queued.value, available_at=t + retry.delay(job.attempt))
         else:
             values.update(status=JobStatus.failed.value, finished_at=t)
-        n = session.execute(update(Job).where(*_held(job)).values(**values)).rowcount
+        n = _rowcount(session.execute(update(Job).where(*_held(job)).values(**values)))
         if n != 1:
             return None
         _event(session, job.id, "retry" if again else "failed", job.worker_id, job.attempt,
@@ -303,11 +308,11 @@ def is_finished(status: str) -> bool:
 def release(db: Database, job: ClaimedJob, reason: str = "worker stopping") -> bool:
     """Give a running job back to the queue without counting the attempt (graceful shutdown)."""
     with db.write_session() as session:
-        n = session.execute(
+        n = _rowcount(session.execute(
             update(Job).where(*_held(job))
             .values(status=JobStatus.queued.value, lease_owner=None, lease_expires_at=None,
                     attempts=Job.attempts - 1, available_at=now())
-        ).rowcount
+        ))
         if n == 1:
             _event(session, job.id, "released", job.worker_id, job.attempt, reason)
         return n == 1

@@ -212,11 +212,11 @@ class CalibrationCreate(BaseModel):
     parameter_set: str | None = Field("study-measured", description="non-factor values")
     fixed: dict[str, float] = Field(default_factory=dict)
     seed: int = Field(0, ge=0, le=2**31 - 100000)
-    screening: ScreeningSettings = Field(default_factory=ScreeningSettings)
-    ascent: AscentSettings = Field(default_factory=AscentSettings)
-    box_behnken: BoxBehnkenSettings = Field(default_factory=BoxBehnkenSettings)
-    optimum: OptimumSettings = Field(default_factory=OptimumSettings)
-    confirmation: ConfirmationSettings = Field(default_factory=ConfirmationSettings)
+    screening: ScreeningSettings = Field(default_factory=lambda: ScreeningSettings())
+    ascent: AscentSettings = Field(default_factory=lambda: AscentSettings())
+    box_behnken: BoxBehnkenSettings = Field(default_factory=lambda: BoxBehnkenSettings())
+    optimum: OptimumSettings = Field(default_factory=lambda: OptimumSettings())
+    confirmation: ConfirmationSettings = Field(default_factory=lambda: ConfirmationSettings())
     pause_after: list[Literal["screening", "steepest_ascent", "box_behnken", "optimum"]] = Field(
         default_factory=list, description="stop for review after these decisions")
     force: bool = False
