@@ -291,3 +291,18 @@ def test_path_from_the_largest_effect():
     assert plan.points[0] == {"nut-nut.static_friction": 0.5, "nut-nut.rolling_friction": 0.4}
     down = steepest_ascent(factors, coefs, n_steps=3, direction="descent")
     assert down.points[1]["nut-nut.static_friction"] == pytest.approx(0.4)
+
+
+def test_next_design_at_the_end_of_a_path_with_a_falling_factor():
+    # a path factor that decreases along the path, with the last step nearest the target: the
+    # missing neighbour lies one step further the same way, so low < centre < high
+    plan = steepest_ascent(
+        ["nut-nut.rolling_friction", "nut-nut.restitution"],
+        start={"nut-nut.rolling_friction": 0.3, "nut-nut.restitution": 0.38},
+        step_sizes={"nut-nut.rolling_friction": 0.1, "nut-nut.restitution": -0.02},
+    )
+    choice = nearest_step(plan, [50.0, 48.0, 46.0, 44.0, 42.0, 40.0], 39.59)
+    assert choice.step == 6 and choice.at_end
+    levels = {f.name: (f.low, choice.centre[f.name], f.high) for f in choice.next_factors}
+    assert levels["nut-nut.rolling_friction"] == pytest.approx((0.7, 0.8, 0.9))
+    assert levels["nut-nut.restitution"] == pytest.approx((0.26, 0.28, 0.30))

@@ -289,12 +289,16 @@ def nearest_step(plan: AscentPlan, responses: Sequence[float], target: float) ->
     centre = dict(plan.points[i])
     nxt = []
     for n in plan.factor_names:
-        d = abs(plan.step[n])
+        d = plan.step[n]  # signed: a factor may fall along the path
         if d == 0:
             raise DoeError(n, "this factor does not move along the path; no levels to propose")
+        # the neighbours on the path; past an end, one step further the same way
         lo = plan.points[i - 1][n] if i > 0 else centre[n] - d
         hi = plan.points[i + 1][n] if i + 1 < plan.n_steps else centre[n] + d
         lo, hi = min(lo, hi), max(lo, hi)
+        spec = PARAMETER_SPECS.get(n)
+        if spec is not None:  # an extrapolated level stays inside the parameter's range
+            lo, hi = max(lo, spec.low), min(hi, spec.high)
         nxt.append(Factor(n, _clean(lo), _clean(hi)))
     return AscentChoice(
         step=i + 1,
