@@ -135,3 +135,29 @@ def test_stable_spin_about_major_axis_stays():
     sim.run(10_000)
     _, _, w = _state_energy_momentum(sim, inertia)
     assert w[2] > 9.9
+
+
+def test_raw_type_a_chatters_at_rest_and_the_limiter_removes_it():
+    # without the limiter the constant torque keeps reversing the spin of a stopped sphere,
+    # by about M dt / I each step; with it the sphere comes to rest exactly
+    radius, mu_r, v0 = 0.005, 0.1, 0.1
+    pair = PairProperties(restitution=0.5, static_friction=0.5, rolling_friction=mu_r)
+    dt = 0.2 * rayleigh_time_step(radius, NUT.density, NUT.shear_modulus, NUT.poisson_ratio)
+    tpl = sphere_template(radius)
+    m = tpl.mass(NUT.density)
+    spins = {}
+    for limit in ("step", "none"):
+        sim = _sim(pair, (0.0, 0.0, -G), dt, model={"rolling_limit": limit})
+        sim.add_plane((0, 0, 0), (0, 0, 1), "steel")
+        sim.add_body(tpl, "nut", (0.0, 0.0, radius - 1e-6), velocity=(v0, 0.0, 0.0),
+                     angular_velocity=(0.0, v0 / radius, 0.0))
+        while sim.time < 2.0 * v0 / (5.0 / 7.0 * mu_r * G):
+            sim.run(100)
+        tail = []
+        for _ in range(50):
+            sim.run(1)
+            tail.append(float(np.linalg.norm(sim.b_omega[0])))
+        spins[limit] = max(tail)
+    chatter = mu_r * m * G * radius * dt / tpl.inertia(NUT.density)[0]  # M dt / I
+    assert spins["step"] < 1e-3 * chatter
+    assert 0.1 * chatter < spins["none"] < 10.0 * chatter

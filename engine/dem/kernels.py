@@ -26,8 +26,8 @@ Walls (NW)
     its point, inf for unbounded; cylinder radius); w_length (cylinder length along the axis);
     w_vel (NW,3) prescribed velocity; w_type material; w_active.
 Tables (NT,NT): e_star, g_star, beta, mu_s, mu_r, k_coh (``materials.PairTables``).
-models (6,) int: normal, tangential, coulomb, rolling, rolling_lever, cohesion ids
-    (``materials.MODEL_CHOICES`` order).
+models (7,) int: normal, tangential, coulomb, rolling, rolling_lever, cohesion, rolling_limit
+    ids (``materials.MODEL_CHOICES`` order).
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ COULOMB_TOTAL, COULOMB_SPRING = 0, 1
 ROLLING_TYPE_A, ROLLING_RELATIVE, ROLLING_EPSD, ROLLING_OFF = 0, 1, 2, 3
 LEVER_COM, LEVER_ELEMENT, LEVER_REDUCED = 0, 1, 2
 COHESION_OFF, COHESION_SJKR = 0, 1
+LIMIT_STEP, LIMIT_NONE = 0, 1
 
 WALL_PLANE, WALL_CYLINDER = 0, 1
 
@@ -750,7 +751,7 @@ def free_rotation(q, lb, inertia, dt):
 @njit
 def integrate(
     nb, b_state, b_pos, b_vel, b_quat, b_angmom, b_omega, b_invmass, b_inertia, b_rot, b_invI,
-    b_force, b_torque, b_roll, gx, gy, gz, dt,
+    b_force, b_torque, b_roll, gx, gy, gz, dt, rolling_limit,
 ):
     """Leapfrog step of every free body: v(t+dt/2), x(t+dt), L(t+dt/2), q(t+dt).
 
@@ -758,7 +759,9 @@ def integrate(
     direction; when the body does not turn, against the direction the other torques would turn
     it this step. It is limited so that it can at most stop the rotation along that direction
     within the step, never reverse it: the torque of EDEM's type A does not vanish as omega -> 0
-    and would otherwise make a resting body chatter.
+    and would otherwise make a resting body chatter. With rolling_limit == LIMIT_NONE the raw
+    torque -M omega_hat is applied (none on a body that does not turn), as EDEM does, chatter
+    included: kept for comparison.
     """
     lb = np.empty(3)
     for b in range(nb):
@@ -779,7 +782,16 @@ def integrate(
         ty = b_torque[b, 1]
         tz = b_torque[b, 2]
         m = b_roll[b]
-        if m > 0.0:
+        if m > 0.0 and rolling_limit == LIMIT_NONE:
+            ux = b_omega[b, 0]
+            uy = b_omega[b, 1]
+            uz = b_omega[b, 2]
+            wm = math.sqrt(ux * ux + uy * uy + uz * uz)
+            if wm > 0.0:
+                tx -= m * ux / wm
+                ty -= m * uy / wm
+                tz -= m * uz / wm
+        elif m > 0.0:
             ux = b_omega[b, 0]
             uy = b_omega[b, 1]
             uz = b_omega[b, 2]
@@ -887,7 +899,7 @@ def run_steps(
         stats[STAT_NCONTACTS] = nc
         integrate(
             nb, b_state, b_pos, b_vel, b_quat, b_angmom, b_omega, b_invmass, b_inertia, b_rot,
-            b_invI, b_force, b_torque, b_roll, gx, gy, gz, dt,
+            b_invI, b_force, b_torque, b_roll, gx, gy, gz, dt, models[6],
         )
         for w in range(nw):
             for k in range(3):
@@ -896,8 +908,12 @@ def run_steps(
 
 
 @njit
-def kinetic_energy(nb, b_state, b_vel, b_omega, b_angmom, b_invmass):
-    """Translational and rotational kinetic energy of the free bodies, J."""
+def kinetic_energy(nb, b_state, b_vel, b_angmom, b_invmass, b_invI):
+    """Translational and rotational kinetic energy of the free bodies, J.
+
+    Rotation: L . I^-1 L / 2 from the stored angular momentum (b_omega belongs to the start of
+    the last step, L to its end, so their product is not an energy).
+    """
     et = 0.0
     er = 0.0
     for b in range(nb):
@@ -905,9 +921,8 @@ def kinetic_energy(nb, b_state, b_vel, b_omega, b_angmom, b_invmass):
             continue
         v2 = b_vel[b, 0] ** 2 + b_vel[b, 1] ** 2 + b_vel[b, 2] ** 2
         et += 0.5 * v2 / b_invmass[b]
-        er += 0.5 * (
-            b_omega[b, 0] * b_angmom[b, 0]
-            + b_omega[b, 1] * b_angmom[b, 1]
-            + b_omega[b, 2] * b_angmom[b, 2]
-        )
+        for r in range(3):
+            w_r = (b_invI[b, r, 0] * b_angmom[b, 0] + b_invI[b, r, 1] * b_angmom[b, 1]
+                   + b_invI[b, r, 2] * b_angmom[b, 2])
+            er += 0.5 * w_r * b_angmom[b, r]
     return et, er

@@ -81,6 +81,9 @@ MODEL_CHOICES: dict[str, tuple[str, ...]] = {
     "rolling_lever": ("com", "element", "reduced"),
     # off: no cohesion; sjkr: simplified JKR, F = k * contact area (k = cohesion_energy_density).
     "cohesion": ("off", "sjkr"),
+    # type A at rest: step = limited so one step cannot reverse the rotation (no chatter);
+    # none = the raw constant torque, chatter included (EDEM's behaviour, for comparison).
+    "rolling_limit": ("step", "none"),
 }
 
 MODEL_OPTIONS_DEFAULTS: dict[str, float] = {
@@ -96,6 +99,7 @@ class ModelSpec:
     rolling: str = "type_a"
     rolling_lever: str = "com"
     cohesion: str = "off"
+    rolling_limit: str = "step"
     options: dict[str, float] = field(default_factory=lambda: dict(MODEL_OPTIONS_DEFAULTS))
 
     @classmethod
@@ -129,7 +133,7 @@ class ModelSpec:
 
     def ids(self) -> np.ndarray:
         """Integer ids in the kernel's slot order (normal, tangential, coulomb, rolling, lever,
-        cohesion)."""
+        cohesion, rolling limit)."""
         return np.array(
             [MODEL_CHOICES[s].index(getattr(self, s)) for s in MODEL_CHOICES], dtype=np.int64
         )

@@ -393,8 +393,8 @@ class Simulation:
 
     def kinetic_energy(self) -> tuple[float, float]:
         """(translational, rotational) kinetic energy of the free bodies, J."""
-        return K.kinetic_energy(self.nb, self.b_state, self.b_vel, self.b_omega, self.b_angmom,
-                                self.b_invmass)
+        return K.kinetic_energy(self.nb, self.b_state, self.b_vel, self.b_angmom,
+                                self.b_invmass, self.b_invI)
 
     def sphere_state(self, bodies: np.ndarray | None = None):
         """(positions (n,3), radii (n,), body index (n,)) of the spheres of the given (default
