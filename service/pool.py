@@ -32,6 +32,7 @@ def worker_env(settings: Settings) -> dict[str, str]:
     env.update(settings.to_env())
     env["DEMCAL_DB_PATH"] = str(Path(settings.db_path).resolve())
     env["DEMCAL_DATA_DIR"] = str(settings.files_dir.resolve())
+    env["DEMCAL_PARENT_PID"] = str(os.getpid())  # workers stop when this process is gone
     env["PYTHONPATH"] = os.pathsep.join(
         p for p in (str(_REPO_ROOT), env.get("PYTHONPATH", "")) if p
     )

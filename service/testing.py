@@ -48,8 +48,9 @@ class _Proc:
 
     def start(self) -> _Proc:
         self._log = open(self.log_path, "ab")  # noqa: SIM115 (closed in stop)
+        # its own process group, so that stop() can also end whatever it started
         self.proc = subprocess.Popen(self.args, env=self.env, cwd=REPO_ROOT, stdout=self._log,
-                                     stderr=subprocess.STDOUT)
+                                     stderr=subprocess.STDOUT, start_new_session=True)
         return self
 
     @property
@@ -77,6 +78,10 @@ class _Proc:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+        try:  # anything of its group still running (a pool worker) goes too
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
         if self._log is not None:
             self._log.close()
             self._log = None

@@ -154,7 +154,14 @@ class Worker:
 
     # -- heartbeat -------------------------------------------------------------------------
     def _beat_loop(self) -> None:
+        # a pool member whose server died (even by SIGKILL) must not live on as an orphan: the
+        # pool names its pid, and a changed parent means it is gone
+        parent = os.environ.get("DEMCAL_PARENT_PID")
         while not self._stop.wait(self.settings.heartbeat_interval):
+            if parent is not None and os.getppid() != int(parent):
+                log.warning("worker %s: parent %s is gone; stopping", self.id, parent)
+                self.stop()
+                break
             try:
                 with self._job_lock:
                     job = self._job
