@@ -189,3 +189,30 @@ def test_claim_is_atomic_across_processes(db: Database) -> None:
     with db.read_session() as s:
         assert s.scalar(select(func.count()).select_from(Result)) == len(ids)
         assert s.scalar(select(func.count()).select_from(Job).where(Job.attempts != 1)) == 0
+
+
+def test_stale_heartbeat_does_not_abort_the_next_job(db: Database, tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """A heartbeat for job A that fails after the worker moved on to B leaves B running."""
+    from service.config import Settings
+    from worker import runner
+
+    a_id, b_id = _submit(db, 2)
+    settings = Settings(db_path=tmp_path / "q.sqlite", heartbeat_seconds=0.01, warm_up=False)
+    worker = runner.Worker(settings, worker_id="w", db=db)
+    job_a = queue.claim(db, "w", 30)
+    job_b = queue.claim(db, "w", 30)
+    assert job_a is not None and job_b is not None and job_a.id == a_id and job_b.id == b_id
+    worker._job = job_a
+
+    def late_false(_db: Database, job: queue.ClaimedJob, _lease: float) -> bool:
+        # meanwhile the main thread finished A and claimed B (as _run_one does)
+        with worker._job_lock:
+            worker._job = job_b
+            worker._lost.clear()
+        worker._stop.set()
+        return job is not job_a
+
+    monkeypatch.setattr(runner.queue, "heartbeat", late_false)
+    worker._beat_loop()
+    assert not worker._lost.is_set()

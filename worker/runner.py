@@ -167,7 +167,11 @@ class Worker:
                     job = self._job
                 if job is not None and not queue.heartbeat(self.db, job,
                                                            self.settings.lease_seconds):
-                    self._lost.set()
+                    # the main thread may have finished this job and claimed the next one while
+                    # we beat outside the lock: a late False for the old job must not abort it
+                    with self._job_lock:
+                        if self._job is job:
+                            self._lost.set()
                 self._record()
             except Exception:  # keep beating through a transient lock timeout
                 log.exception("heartbeat failed")
