@@ -118,6 +118,12 @@ BUILTIN_PARAMETER_SETS: dict[str, dict[str, float]] = {
 DEFAULT_PARAMETERS = STUDY_CALIBRATED
 
 
+def file_error_reason(exc: Exception) -> str:
+    """The short reason of a failed file read: OSError's strerror, else the message
+    (UnicodeDecodeError has no strerror)."""
+    return getattr(exc, "strerror", None) or str(exc)
+
+
 def validate_parameters(values: Mapping[str, object], *, complete: bool = True) -> dict[str, float]:
     """Check names and ranges; return a new dict of floats.
 

@@ -58,3 +58,15 @@ def test_list_stays_complete_while_bodies_move():
         sim.run(400)
         assert sim.contact_pairs() == _naive_pairs(sim, 0.0)
     assert sim.stats[1] > 1  # the list was rebuilt along the way
+
+
+def test_pair_given_in_both_orders_with_different_values_is_refused():
+    from engine.dem.materials import build_pair_tables
+    from engine.params import ParameterError
+
+    steel = Material("steel", 7850.0, 0.3, 7e10)
+    with pytest.raises(ParameterError) as err:
+        build_pair_tables([NUT, steel], {("nut", "steel"): PAIR,
+                                         ("steel", "nut"): PairProperties(0.4, 1.5, 0.3),
+                                         ("nut", "nut"): PAIR, ("steel", "steel"): PAIR})
+    assert err.value.field == "pairs.steel-nut"  # the second, conflicting entry

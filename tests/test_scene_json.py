@@ -249,3 +249,29 @@ def test_the_documented_example_runs():
         assert 0.0 < body.position[2] < 0.02  # resting on or rolling over the plate
         assert math.hypot(body.position[0], body.position[1]) < 0.08  # inside the tube
     assert result.time_step_fraction == pytest.approx(0.2)
+
+
+def test_explicit_time_step_is_checked_against_the_rayleigh_step():
+    from engine.params import ParameterError
+    from engine.scenes.custom import parse_scene, resolve_time_step
+
+    scene = {
+        "materials": [{"name": "glass", "density": 2500, "poisson_ratio": 0.25,
+                       "shear_modulus": 2.5e10},
+                      {"name": "steel", "density": 7850, "poisson_ratio": 0.3,
+                       "shear_modulus": 7e10}],
+        "pairs": {"glass-steel": {"restitution": 0.5, "static_friction": 0.3,
+                                  "rolling_friction": 0.0},
+                  "glass-glass": {"restitution": 0.5, "static_friction": 0.3,
+                                  "rolling_friction": 0.0}},
+        "bodies": [{"template": "sphere:10", "material": "glass", "position": [0, 0, 0.02]}],
+        "walls": [{"type": "plane", "point": [0, 0, 0], "normal": [0, 0, 1],
+                   "material": "steel"}],
+        "duration": 0.01, "dt": 1e-3,
+    }
+    with pytest.raises(ParameterError) as err:
+        resolve_time_step(parse_scene(scene))
+    assert err.value.field == "dt" and "Rayleigh" in err.value.message
+    scene["dt"] = 1e-6
+    dt, t_r = resolve_time_step(parse_scene(scene))
+    assert dt == 1e-6 and 0.005 <= dt / t_r <= 0.5

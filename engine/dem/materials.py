@@ -179,6 +179,12 @@ def build_pair_tables(
             ma, mb = materials[a], materials[b]
             key = (names[a], names[b])
             props = pairs.get(key) or pairs.get((names[b], names[a]))
+            if a != b and key in pairs and (names[b], names[a]) in pairs and \
+                    pairs[key] != pairs[(names[b], names[a])]:
+                # the table must be symmetric: one pair, one set of coefficients
+                raise ParameterError(f"pairs.{names[b]}-{names[a]}",
+                                     f"given in both orders with different values; give "
+                                     f"{names[a]}-{names[b]} once")
             if props is None:
                 raise ParameterError(f"pairs.{names[a]}-{names[b]}", "missing pair properties")
             props.validate(f"{names[a]}-{names[b]}")

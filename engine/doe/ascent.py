@@ -292,14 +292,18 @@ def nearest_step(plan: AscentPlan, responses: Sequence[float], target: float) ->
         d = plan.step[n]  # signed: a factor may fall along the path
         if d == 0:
             raise DoeError(n, "this factor does not move along the path; no levels to propose")
-        # the neighbours on the path; past an end, one step further the same way
-        lo = plan.points[i - 1][n] if i > 0 else centre[n] - d
-        hi = plan.points[i + 1][n] if i + 1 < plan.n_steps else centre[n] + d
-        lo, hi = min(lo, hi), max(lo, hi)
+        # the path is linear: its neighbours (past an end, one step further the same way) lie
+        # one step either side; the half-range shrinks, symmetrically, to stay in the
+        # parameter's allowed range, so the chosen step stays the design's centre
+        c = centre[n]
+        half = abs(d)
         spec = PARAMETER_SPECS.get(n)
-        if spec is not None:  # an extrapolated level stays inside the parameter's range
-            lo, hi = max(lo, spec.low), min(hi, spec.high)
-        nxt.append(Factor(n, _clean(lo), _clean(hi)))
+        if spec is not None:
+            half = min(half, c - spec.low, spec.high - c)
+            if half <= 0:
+                raise DoeError(n, f"the chosen step {c:g} lies on the allowed range's edge; "
+                               "no levels around it")
+        nxt.append(Factor(n, _clean(c - half), _clean(c + half)))
     return AscentChoice(
         step=i + 1,
         target=target,

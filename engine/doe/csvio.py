@@ -30,6 +30,7 @@ import numpy as np
 from engine.doe.designs import Design, _clean, _jsonable, plackett_burman_matrix
 from engine.doe.errors import DoeError
 from engine.doe.factors import Factor, coded_matrix, factor_label
+from engine.params import file_error_reason
 
 _MAGIC = "# demcal design v1"
 _META_COLUMNS = ("run", "std", "type")
@@ -99,8 +100,8 @@ def read_design_csv(path: str | Path, responses: Sequence[str] | None = None) ->
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8-sig")
-    except OSError as exc:
-        raise DoeError(str(path), f"cannot read the design: {exc.strerror or exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DoeError(str(path), f"cannot read the design: {file_error_reason(exc)}") from None
     return parse_design_csv(text, responses=responses, source=str(path))
 
 
@@ -193,16 +194,22 @@ def parse_design_csv(
     # Snap binary noise so that replicated points compare equal (pure error groups).
     coded = np.round(coded_matrix(factors, natural), 10) + 0.0
     n = coded.shape[0]
-    run = (
-        np.array([int(_number(v, "run", i + 1)) for i, v in enumerate(column("run"))])
-        if "run" in index
-        else np.arange(1, n + 1)
-    )
-    std = (
-        np.array([int(_number(v, "std", i + 1)) for i, v in enumerate(column("std"))])
-        if "std" in index
-        else np.arange(1, n + 1)
-    )
+    def order_column(name: str) -> np.ndarray:
+        """A run / std order column: whole numbers 1..n, each once."""
+        if name not in index:
+            return np.arange(1, n + 1)
+        values = []
+        for i, v in enumerate(column(name)):
+            x = _number(v, name, i + 1)
+            if not np.isfinite(x) or x != int(x) or x < 1:
+                raise DoeError(name, f"row {i + 1}: {v!r} is not a whole number >= 1")
+            values.append(int(x))
+        if len(set(values)) != len(values):
+            raise DoeError(name, "each run number must appear once")
+        return np.array(values)
+
+    run = order_column("run")
+    std = order_column("std")
     types = [t.strip() for t in column("type")] if "type" in index else []
     resp = {
         name: np.array([_number(v, name, i + 1) for i, v in enumerate(column(name))])
@@ -210,6 +217,8 @@ def parse_design_csv(
     }
     dummy = None
     if kind == "plackett-burman" and info.get("dummy_columns"):
+        if "n_runs_base" not in info:
+            raise DoeError("info", "a Plackett-Burman sheet with dummy columns needs n_runs_base")
         base = plackett_burman_matrix(int(info["n_runs_base"]))
         dummy = base[(std - 1) % base.shape[0]][:, len(factors) :]
     order = np.argsort(run, kind="stable")

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
-from engine.params import ParameterError, parse_assignment, validate_parameters
+from engine.params import ParameterError, file_error_reason, parse_assignment, validate_parameters
 from engine.result import Progress
 
 EXIT_BAD_INPUT = 2
@@ -127,8 +127,8 @@ def _read_params(path: str) -> dict[str, Any]:
     p = Path(path)
     try:
         data = json.loads(p.read_text())
-    except OSError as exc:
-        raise ParameterError("--params", f"cannot read {path}: {exc.strerror}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ParameterError("--params", f"cannot read {path}: {file_error_reason(exc)}") from None
     except json.JSONDecodeError as exc:
         raise ParameterError("--params", f"{path} is not valid JSON: {exc.msg} at line "
                              f"{exc.lineno} column {exc.colno}") from None
@@ -165,8 +165,16 @@ def prepare_simulate(args: argparse.Namespace) -> dict[str, Any]:
     ModelSpec.from_mapping(model)
     overrides = _pairs(args.settings, "--setting")
     resolve_settings(args.preset, overrides)
+    out_dir = Path(args.out)
+    try:  # fail now, not after minutes of simulation
+        out_dir.mkdir(parents=True, exist_ok=True)
+        probe = out_dir / ".demcal-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise ParameterError("--out", f"cannot write to {out_dir}: {exc.strerror or exc}") from None
     return {"parameters": params, "preset": args.preset, "seed": seed, "model": model,
-            "overrides": overrides, "out_dir": Path(args.out)}
+            "overrides": overrides, "out_dir": out_dir}
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:

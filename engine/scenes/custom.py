@@ -47,7 +47,7 @@ from engine import ENGINE_VERSION
 from engine.dem.materials import MODEL_CHOICES, Material, ModelSpec, PairProperties
 from engine.dem.simulation import Simulation, check_time_step_fraction, rayleigh_time_step
 from engine.dem.templates import ClumpTemplate, template_from_spec
-from engine.params import ParameterError
+from engine.params import ParameterError, file_error_reason
 from engine.result import Progress
 
 __all__ = [
@@ -426,8 +426,10 @@ def load_scene(path: str | Path) -> SceneSpec:
     p = Path(path)
     try:
         text = p.read_text()
-    except OSError as exc:
-        raise ParameterError(str(p), f"cannot read the scene file: {exc.strerror}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ParameterError(
+            str(p), f"cannot read the scene file: {file_error_reason(exc)}"
+        ) from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
@@ -481,6 +483,13 @@ def resolve_time_step(spec: SceneSpec, templates: Mapping[str, ClumpTemplate] | 
         t_r = min(t_r, rayleigh_time_step(r, m.density, m.shear_modulus, m.poisson_ratio))
     if spec.dt is not None:
         dt = spec.dt
+        try:  # an explicit step must resolve the contacts as a fraction would
+            check_time_step_fraction(dt / t_r)
+        except ParameterError:
+            raise ParameterError(
+                "dt", f"{dt:.3g} s is {dt / t_r:.3g} of the Rayleigh time step {t_r:.3g} s of "
+                "the smallest sphere; allowed [0.005, 0.5] of it "
+                f"([{0.005 * t_r:.3g}, {0.5 * t_r:.3g}] s)") from None
     else:
         dt = check_time_step_fraction(spec.time_step_fraction or 0.2) * t_r
     n_steps = spec.duration / dt
