@@ -32,6 +32,9 @@ from service.study_schemas import FactorIn, StudyCreate, StudyPublic, StudyRunPu
 from service.submit import resolve_model, submit_stacking
 from service.views import aggregate_status
 
+MAX_STUDY_RUNS = 2000
+"""Most runs one study may plan: each is a queued job written in one transaction."""
+
 RESPONSE_FIELDS = {
     "angle_deg": ("angle_deg",),
     "silhouette_deg": ("silhouette", "mean_deg"),
@@ -65,14 +68,49 @@ def _from_design(design: Design) -> list[PlannedRun]:
     return runs
 
 
+def _too_many_runs(field: str, n: int) -> InvalidInput:
+    return InvalidInput(field, f"the design has {n} runs, more than the {MAX_STUDY_RUNS} allowed",
+                        allowed={"max_runs": MAX_STUDY_RUNS})
+
+
+def _check_size(body: StudyCreate, n_runs: int | None = None) -> None:
+    """Refuse a design of more than ``MAX_STUDY_RUNS`` runs, naming the field to reduce.
+
+    Without ``n_runs`` this is the early estimate of a full factorial (``levels ** k``), made
+    before the design is expanded at all; with it, the planned count of any design.
+    """
+    center = body.center or 0
+    if n_runs is None:
+        if body.design != "full-factorial":
+            return
+        base = body.levels ** len(body.factors)
+        n_runs = (base + center) * body.replicates  # replicates copy the centre points too
+    else:
+        base = max(n_runs // body.replicates - center, 0)
+    if n_runs <= MAX_STUDY_RUNS:
+        return
+    if base > MAX_STUDY_RUNS:
+        field = {"full-factorial": "levels", "latin-hypercube": "n_runs",
+                 "plackett-burman": "n_runs", "table": "table"}.get(body.design, "factors")
+    elif base * body.replicates > MAX_STUDY_RUNS:
+        field = "replicates"
+    else:
+        field = "center"
+    raise _too_many_runs(field, n_runs)
+
+
 def plan_study(session: Session, body: StudyCreate) -> tuple[list[PlannedRun], dict[str, Any]]:
     """The runs of a design request (run order) and the design record; nothing is written.
 
-    Raises ``DoeError``/``ParameterError``/``InvalidInput`` (422) on bad requests.
+    Raises ``DoeError``/``ParameterError``/``InvalidInput`` (422) on bad requests, among them a
+    design of more than ``MAX_STUDY_RUNS`` runs.
     """
+    _check_size(body)
     base = _base_values(session, body)
     if body.design == "steepest-ascent":
-        return _plan_path(session, body, base)
+        runs, info = _plan_path(session, body, base)
+        _check_size(body, len(runs))
+        return runs, info
     factors = _factors(body.factors)
     fixed = {k: v for k, v in base.items() if k not in {f.name for f in factors}}
     common: dict[str, Any] = {"seed": body.design_seed, "fixed": fixed,
@@ -99,6 +137,7 @@ def plan_study(session: Session, body: StudyCreate) -> tuple[list[PlannedRun], d
         design = _table_design(factors, body.table, fixed, body.replicates)
     else:  # pragma: no cover - the schema's Literal forbids it
         raise InvalidInput("design", f"unknown design {kind!r}")
+    _check_size(body, len(design.coded))
     return _from_design(design), {"kind": "design", "design": design.to_dict()}
 
 

@@ -33,6 +33,9 @@ from service.config import Settings
 from service.models import Calibration, Job, Study
 
 TOKEN = {"Authorization": "Bearer tok"}
+SIX_FACTORS = [("nut-nut.static_friction", 0.3, 0.8), ("nut-nut.rolling_friction", 0.1, 0.5),
+               ("nut-steel.static_friction", 0.3, 0.8), ("nut-steel.rolling_friction", 0.1, 0.5),
+               ("nut-nut.restitution", 0.2, 0.5), ("nut-steel.restitution", 0.2, 0.5)]
 
 
 def synthetic_angle(p: dict[str, float], seed: int) -> float:
@@ -215,6 +218,18 @@ def test_bad_requests_are_refused_and_write_nothing(env) -> None:  # type: ignor
         ("/v1/simulations", {"model": {"rolling": "type_z"}}, "rolling"),
         ("/v1/parameter-sets", {"name": "x", "values": {"nut.poisson_ratio": 0.7}},
          "nut.poisson_ratio"),
+        ("/v1/studies", {"design": "full-factorial", "levels": 5, "factors": [  # 5^6 runs
+            {"name": n, "low": lo, "high": hi} for n, lo, hi in SIX_FACTORS]}, "levels"),
+        ("/v1/studies", {"design": "full-factorial", "levels": 3, "replicates": 20,
+                         "factors": [{"name": n, "low": lo, "high": hi}
+                                     for n, lo, hi in SIX_FACTORS[:5]]}, "replicates"),
+        ("/v1/studies", {"design": "full-factorial", "levels": 3, "replicates": 20,
+                         "center": 20, "factors": [{"name": n, "low": lo, "high": hi}
+                                                   for n, lo, hi in SIX_FACTORS[:4]]},
+         "center"),
+        ("/v1/studies", {"design": "latin-hypercube", "n_runs": 500, "replicates": 5,
+                         "factors": [{"name": n, "low": lo, "high": hi}
+                                     for n, lo, hi in SIX_FACTORS[:2]]}, "replicates"),
     ]
     for path, body, field in cases:
         r = client.post(path, json=body, headers=TOKEN)
@@ -225,6 +240,10 @@ def test_bad_requests_are_refused_and_write_nothing(env) -> None:  # type: ignor
     r = client.post("/v1/simulations", json={"parameters": {"nut-nut.static_friction": 3}},
                     headers=TOKEN)
     assert r.json()["detail"][0]["allowed"] == {"low": 0.0, "high": 2.0, "unit": ""}
+    r = client.post("/v1/studies", headers=TOKEN, json={
+        "design": "full-factorial", "levels": 5,
+        "factors": [{"name": n, "low": lo, "high": hi} for n, lo, hi in SIX_FACTORS]})
+    assert r.json()["detail"][0]["allowed"] == {"max_runs": 2000}
     db = client.app.state.db  # type: ignore[attr-defined]
     with db.read_session() as s:
         for model in (Calibration, Study, Job):
