@@ -236,6 +236,10 @@ def test_screening_effects_and_significance():
     lenth = screening_analysis(np.column_stack([c, d.dummy]), y)
     assert lenth.method == "lenth" and lenth.df_resid == 0
     assert lenth.lenth_pse == pytest.approx(lenth_pse(lenth.effects))
+    # Lenth's PSE by hand: median |c| = 0.7, s0 = 1.05, trim |c| >= 2.625 (8 and 10),
+    # median of the remaining nine = 0.6, PSE = 1.5 * 0.6 = 0.9
+    hand = [10, -8, 1.0, -0.5, 0.8, 0.3, -1.2, 0.6, 0.4, -0.7, 0.2]
+    assert lenth_pse(hand) == pytest.approx(0.9)
     assert lenth.p[3] < 0.05
 
 

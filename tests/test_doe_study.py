@@ -188,8 +188,16 @@ def test_optimum_for_the_target(reduced, full):
         assert np.all(np.abs(opt.predicted[:, 0] - STUDY_TARGET_ANGLE) <= 0.01)
         assert np.all(np.abs(opt.candidates_coded) <= 1.0 + 1e-12)
         assert len(opt.candidates_coded) > 50
-        # the chosen one is the candidate nearest the centre
+        # the chosen one is the candidate nearest the centre, and no point of the region on
+        # the target contour is nearer: an independent search on a 0.025-coded grid (the
+        # contour passes within half a grid diagonal, 0.022, of some grid point)
         assert opt.distance[opt.chosen] == pytest.approx(opt.distance.min())
+        axis = np.linspace(-1, 1, 81)
+        grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+        pred = model.predict(grid)
+        on = np.abs(pred - STUDY_TARGET_ANGLE) < 0.05
+        nearest_grid = float(np.linalg.norm(grid[on], axis=1).min())
+        assert opt.distance[opt.chosen] <= nearest_grid + 0.025
     # the study's own optimum lies (near) the contour: the reduced model predicts 39.61 there
     assert reduced.predict_natural(STUDY_OPTIMUM)[0] == pytest.approx(39.61, abs=0.01)
 

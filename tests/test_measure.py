@@ -302,8 +302,6 @@ def test_empty_and_tiny_piles_give_nan():
     # the records are JSON-serialisable
     json.dumps(bad.surface.model_dump())
     json.dumps(bad.profile.model_dump())
-    json.loads(json.dumps({k: (v.model_dump() if hasattr(v, "model_dump") else v)
-                           for k, v in bad.result_fields().items()}))
 
 
 def test_bad_inputs_raise_clearly():
@@ -419,7 +417,9 @@ def test_output_files(tmp_path):
     assert len(arrays["velocity"].text.split()) == 3 * rad.size
     offsets = piece.find("Verts/DataArray[@Name='offsets']").text.split()
     assert len(offsets) == rad.size
-    write_vtp(tmp_path / "novel.vtp", pos, rad, body)  # velocity optional
+    novel = write_vtp(tmp_path / "novel.vtp", pos, rad, body)  # velocity optional
+    arrays = ET.parse(novel).getroot().find(".//PointData")
+    assert {a.get("Name") for a in arrays} == {"radius", "body_id"}
 
     npz = save_state_npz(tmp_path / "state", sphere_pos=pos, sphere_radius=rad,
                          sphere_body=body)

@@ -731,13 +731,3 @@ def latin_hypercube(
         info={"candidates": candidates, "min_distance_coded": float(best_d)},
         point_types=["interior"] * n_runs,
     )
-
-
-DESIGN_CONSTRUCTORS = {
-    "plackett-burman": plackett_burman,
-    "box-behnken": box_behnken,
-    "central-composite": central_composite,
-    "full-factorial": full_factorial,
-    "fractional-factorial": fractional_factorial,
-    "latin-hypercube": latin_hypercube,
-}

@@ -256,8 +256,9 @@ class FittedModel:
         if df_pe > 0 and df_lof > 0:
             ss_lof = max(sse - ss_pe, 0.0)
             ms_lof, ms_pe = ss_lof / df_lof, ss_pe / df_pe
-            f_lof = ms_lof / ms_pe if ms_pe > 0 else math.inf
-            p_lof = float(stats.f.sf(f_lof, df_lof, df_pe)) if ms_pe > 0 else 0.0
+            # no scatter among the replicates: the lack of fit cannot be tested (NaN)
+            f_lof = ms_lof / ms_pe if ms_pe > 0 else math.nan
+            p_lof = float(stats.f.sf(f_lof, df_lof, df_pe)) if ms_pe > 0 else math.nan
             self.lack_of_fit = AnovaRow("Lack of Fit", ss_lof, df_lof, ms_lof, f_lof, p_lof)
             self.pure_error = AnovaRow("Pure Error", ss_pe, df_pe, ms_pe)
         else:

@@ -111,7 +111,9 @@ def anova_rows(model: FittedModel) -> list[list[str]]:
     out.append(row(model.residual_row))
     if model.lack_of_fit is not None:
         lof = model.lack_of_fit
-        out.append(row(lof, "significant" if lof.p < model.alpha else "not significant"))
+        verdict = ("not testable (no pure error)" if not math.isfinite(lof.p)
+                   else "significant" if lof.p < model.alpha else "not significant")
+        out.append(row(lof, verdict))
     if model.pure_error is not None:
         out.append(row(model.pure_error))
     out.append(row(model.total_row))

@@ -163,20 +163,6 @@ class PileMeasurement:
     bin_width_m: float
     pile_base_radius_m: float
 
-    def result_fields(self) -> dict:
-        """The ``engine.result.StackingResult`` fields this measurement fills."""
-        return {
-            "angle_deg": self.surface.mean_deg,
-            "angle_sd_deg": self.surface.sd_deg,
-            "surface": self.surface,
-            "silhouette": self.silhouette,
-            "height_ratio_angle_deg": self.height_ratio_angle_deg,
-            "pile_height_mm": self.pile_height_mm,
-            "pile_base_radius_mm": self.pile_base_radius_mm,
-            "profile": self.profile,
-            "n_in_pile": self.n_in_pile,
-        }
-
 
 # --------------------------------------------------------------------------------------------
 # input handling and small helpers

@@ -627,8 +627,3 @@ def run_scene(
         engine_version=ENGINE_VERSION,
         scene=spec.model_dump(mode="json"),
     )
-
-
-def scene_json_schema() -> dict:
-    """The JSON schema of the scene format (for editors and docs)."""
-    return SceneSpec.model_json_schema()
