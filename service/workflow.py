@@ -21,6 +21,7 @@ import math
 from typing import Any
 
 from sqlalchemy import select, update
+from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session
 
 from engine.doe.ascent import AscentPlan, nearest_step, steepest_ascent
@@ -273,45 +274,57 @@ def step(session: Session, settings: Settings, cal: Calibration) -> bool:
     req = CalibrationCreate(**cal.request)
     stage = cal.stage
     try:
-        if stage == "optimum":
-            bbd = active_study(session, cal, "box_behnken")
-            assert bbd is not None
-            terms = list(_need(session, cal, "box_behnken").value["terms"])
-            value, evidence = _optimum_decision(session, req, bbd, terms)
-            _decide(session, cal, "optimum", value, evidence)
-            _move(cal, req, "optimum")
-            return True
-        if stage == "confirmation":
-            return _confirmation_step(session, settings, cal, req)
-        if stage == "done":
-            return False
-        study = active_study(session, cal, stage)
-        if study is None:
-            maker = {"screening": _screening_study, "steepest_ascent": _path_study,
-                     "box_behnken": _bbd_study}[stage]
-            maker(session, settings, cal, req)
-            cal.updated_at = now()
-            return True
-        state = _runs_state(session, study)
-        if state in ("queued", "running"):
-            return False
-        if state != "succeeded":
-            _fail(cal, f"{stage}: some runs {state}; retry them (POST /v1/studies/{study.id}"
-                       "/retry) and continue the calibration")
-            return True
-        if stage == "screening":
-            value, evidence = _screening_decision(session, cal, req, study)
-        elif stage == "steepest_ascent":
-            plan, y, _ = ascent_of(session, study, req.target)
-            value, evidence = _ascent_value(plan, y, req.target)
-        else:
-            value, evidence = _bbd_decision(session, req, study)
-        _decide(session, cal, stage, value, evidence)
-        _move(cal, req, stage)
-        return True
+        with session.begin_nested():  # a failed step writes nothing but the failure
+            return _step(session, settings, cal, req, stage)
     except (DoeError, ParameterError, InvalidInput, Conflict) as exc:
         _fail(cal, f"{stage}: {exc}")
         return True
+    except OperationalError:  # a busy database: the coordinator tries again
+        raise
+    except Exception as exc:  # a bug must not leave the calibration "running" for ever
+        log.exception("calibration %d: %s step failed", cal.id, stage)
+        _fail(cal, f"{stage}: internal error: {type(exc).__name__}: {exc}")
+        return True
+
+
+def _step(session: Session, settings: Settings, cal: Calibration, req: CalibrationCreate,
+          stage: str) -> bool:
+    if stage == "optimum":
+        bbd = active_study(session, cal, "box_behnken")
+        assert bbd is not None
+        terms = list(_need(session, cal, "box_behnken").value["terms"])
+        value, evidence = _optimum_decision(session, req, bbd, terms)
+        _decide(session, cal, "optimum", value, evidence)
+        _move(cal, req, "optimum")
+        return True
+    if stage == "confirmation":
+        return _confirmation_step(session, settings, cal, req)
+    if stage == "done":
+        return False
+    study = active_study(session, cal, stage)
+    if study is None:
+        maker = {"screening": _screening_study, "steepest_ascent": _path_study,
+                 "box_behnken": _bbd_study}[stage]
+        maker(session, settings, cal, req)
+        cal.updated_at = now()
+        return True
+    state = _runs_state(session, study)
+    if state in ("queued", "running"):
+        return False
+    if state != "succeeded":
+        _fail(cal, f"{stage}: some runs {state}; retry them (POST /v1/studies/{study.id}"
+                   "/retry) and continue the calibration")
+        return True
+    if stage == "screening":
+        value, evidence = _screening_decision(session, cal, req, study)
+    elif stage == "steepest_ascent":
+        plan, y, _ = ascent_of(session, study, req.target)
+        value, evidence = _ascent_value(plan, y, req.target)
+    else:
+        value, evidence = _bbd_decision(session, req, study)
+    _decide(session, cal, stage, value, evidence)
+    _move(cal, req, stage)
+    return True
 
 
 def _confirmation_step(session: Session, settings: Settings, cal: Calibration,
@@ -443,10 +456,15 @@ def _user_value(session: Session, cal: Calibration, req: CalibrationCreate, stag
         levels = value.get("levels")
         if not isinstance(levels, list):
             raise InvalidInput("value", "give {'step': n} or {'levels': [{name, low, high}]}")
+        if not all(isinstance(f, dict) for f in levels):
+            raise InvalidInput("value.levels", "give each level as {name, low, high}",
+                               loc=("value", "levels"))
         try:
             factors = [Factor.from_dict(f) for f in levels]
         except ParameterError as exc:
             raise InvalidInput.from_parameter_error(exc, "value", "levels") from None
+        except (DoeError, TypeError, ValueError) as exc:
+            raise InvalidInput("value.levels", str(exc), loc=("value", "levels")) from None
         if sorted(f.name for f in factors) != sorted(plan.factor_names):
             raise InvalidInput("value.levels", "give levels for exactly the path factors: "
                                + ", ".join(plan.factor_names))

@@ -176,6 +176,13 @@ def test_override_redoes_later_stages_and_reuses_runs(env) -> None:  # type: ign
     sources = [(d["stage"], d["source"], d["superseded"]) for d in cal2["decisions"]]
     assert ("optimum", "user", False) in sources and ("optimum", "auto", True) in sources
 
+    # malformed levels are a 422 naming value.levels, not a 500
+    for levels_value in (["abc"], [{"name": "nut-nut.static_friction"}], [{"low": [1]}]):
+        bad = client.post(f"/v1/calibrations/{cid}/decisions/steepest_ascent",
+                          json={"value": {"levels": levels_value}}, headers=TOKEN)
+        assert bad.status_code == 422, bad.text
+        assert bad.json()["detail"][0]["field"] == "value.levels"
+
     # redoing the steepest ascent with the same step reuses every stored run
     step = cal2["summary"]["ascent_step"]
     n_jobs = _job_count(client)
@@ -188,6 +195,26 @@ def test_override_redoes_later_stages_and_reuses_runs(env) -> None:  # type: ign
     # the 17 design runs and the 5 confirmation runs (same optimum) all came from the store
     assert _job_count(client, reused=True) == 22 and _job_count(client) == n_jobs + 22
     assert client.get(f"/v1/calibrations/{cid}").json()["status"] == "succeeded"
+
+
+def test_unexpected_error_fails_the_calibration_and_writes_no_stage(env, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    client, settings = env
+    cid = client.post("/v1/calibrations", json={"target": 39.59}, headers=TOKEN).json()["id"]
+    drain(client)
+
+    def broken(session, cal, req, study):  # type: ignore[no-untyped-def]
+        session.add(Study(name="half-written", design="table", request={}, design_info={},
+                          base_parameters={}, preset="quick"))
+        session.flush()
+        raise RuntimeError("boom in the screening decision")
+
+    monkeypatch.setattr(workflow, "_screening_decision", broken)
+    workflow.advance(client.app.state.db, settings, cid)  # type: ignore[attr-defined]
+    cal = client.get(f"/v1/calibrations/{cid}").json()
+    assert cal["status"] == "failed"
+    assert "RuntimeError" in cal["error"] and "boom in the screening decision" in cal["error"]
+    with client.app.state.db.read_session() as s:  # type: ignore[attr-defined]
+        assert s.scalar(select(func.count()).select_from(Study)) == 1  # the screening only
 
 
 def _job_count(client: TestClient, reused: bool | None = None) -> int:
