@@ -40,6 +40,15 @@ class Material:
             raise ParameterError(f"{where}.density", "must be a positive number (kg/m3)")
 
 
+# allowed (low, high) of each pair coefficient, inclusive; the one source of these ranges
+PAIR_RANGES: dict[str, tuple[float, float]] = {
+    "restitution": (0.01, 1.0),
+    "static_friction": (0.0, 2.0),
+    "rolling_friction": (0.0, 1.0),
+    "cohesion_energy_density": (0.0, 1e8),  # J/m3
+}
+
+
 @dataclass(frozen=True)
 class PairProperties:
     """Contact coefficients of one material pair."""
@@ -50,14 +59,11 @@ class PairProperties:
     cohesion_energy_density: float = 0.0  # J/m3, used by the "sjkr" cohesion model only
 
     def validate(self, where: str) -> None:
-        if not (0.01 <= self.restitution <= 1.0):
-            raise ParameterError(f"{where}.restitution", "allowed range [0.01, 1]")
-        if not (0.0 <= self.static_friction <= 2.0):
-            raise ParameterError(f"{where}.static_friction", "allowed range [0, 2]")
-        if not (0.0 <= self.rolling_friction <= 1.0):
-            raise ParameterError(f"{where}.rolling_friction", "allowed range [0, 1]")
-        if not (0.0 <= self.cohesion_energy_density <= 1e8):
-            raise ParameterError(f"{where}.cohesion_energy_density", "allowed range [0, 1e8] J/m3")
+        for name, (lo, hi) in PAIR_RANGES.items():
+            value = getattr(self, name)
+            if not (lo <= value <= hi):
+                raise ParameterError(f"{where}.{name}",
+                                     f"value {value!r} outside the allowed range [{lo:g}, {hi:g}]")
 
 
 # Sub-model slots and their named variants. The first name of each slot is the default; the ids

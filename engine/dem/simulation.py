@@ -35,10 +35,15 @@ def hertz_contact_time(m_star: float, r_star: float, e_star: float, v: float) ->
     return 2.87 * (m_star**2 / (r_star * e_star**2 * v)) ** 0.2
 
 
+# allowed time step, as a fraction of the Rayleigh time step of the smallest sphere
+TIME_STEP_FRACTION_RANGE = (0.005, 0.5)
+
+
 def check_time_step_fraction(fraction: float) -> float:
     """The time step as a fraction of the Rayleigh step; refused outside [0.005, 0.5]."""
     f = float(fraction)
-    if not (0.005 <= f <= 0.5) or not math.isfinite(f):
+    lo, hi = TIME_STEP_FRACTION_RANGE
+    if not (lo <= f <= hi) or not math.isfinite(f):
         raise ParameterError(
             "time_step_fraction",
             f"{fraction!r} outside the allowed range [0.005, 0.5] of the Rayleigh time step: "

@@ -44,8 +44,19 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from engine import ENGINE_VERSION
-from engine.dem.materials import MODEL_CHOICES, Material, ModelSpec, PairProperties
-from engine.dem.simulation import Simulation, check_time_step_fraction, rayleigh_time_step
+from engine.dem.materials import (
+    MODEL_CHOICES,
+    PAIR_RANGES,
+    Material,
+    ModelSpec,
+    PairProperties,
+)
+from engine.dem.simulation import (
+    TIME_STEP_FRACTION_RANGE,
+    Simulation,
+    check_time_step_fraction,
+    rayleigh_time_step,
+)
 from engine.dem.templates import ClumpTemplate, template_from_spec
 from engine.params import ParameterError, file_error_reason
 from engine.result import Progress
@@ -110,10 +121,11 @@ class MaterialSpec(_Spec):
 class PairSpec(_Spec):
     """Contact coefficients of one material pair (ranges as ``PairProperties.validate``)."""
 
-    restitution: float = _num(0.01, 1.0)
-    static_friction: float = _num(0.0, 2.0)
-    rolling_friction: float = _num(0.0, 1.0)
-    cohesion_energy_density: float = _num(0.0, 1e8, "J/m3", default=0.0)
+    restitution: float = _num(*PAIR_RANGES["restitution"])
+    static_friction: float = _num(*PAIR_RANGES["static_friction"])
+    rolling_friction: float = _num(*PAIR_RANGES["rolling_friction"])
+    cohesion_energy_density: float = _num(*PAIR_RANGES["cohesion_energy_density"], "J/m3",
+                                          default=0.0)
 
 
 class BodySpec(_Spec):
@@ -199,8 +211,8 @@ class SceneSpec(_Spec):
         "allowed": "{slot: variant}, slots " + ", ".join(MODEL_CHOICES)})
     duration: float = _num(0.0, 1e4, "s", lo_open=True)
     dt: float | None = _num(0.0, 1e-2, "s", lo_open=True, default=None)
-    time_step_fraction: float | None = _num(0.005, 0.5, "of the Rayleigh time step",
-                                            default=None)
+    time_step_fraction: float | None = _num(*TIME_STEP_FRACTION_RANGE,
+                                            "of the Rayleigh time step", default=None)
     output_every: float | None = _num(0.0, None, "s (at least dt, at most duration)",
                                       lo_open=True, default=None)
 
@@ -404,8 +416,8 @@ def parse_scene(data: Mapping[str, Any] | SceneSpec) -> SceneSpec:
             if f"{a}-{c}" not in spec.pairs and f"{c}-{a}" not in spec.pairs:
                 raise ParameterError(f"pairs.{a}-{c}",
                                      f"missing: bodies of material {a!r} can touch {c!r}; give "
-                                     "restitution [0.01, 1], static_friction [0, 2], "
-                                     "rolling_friction [0, 1]")
+                                     + ", ".join(f"{k} [{lo:g}, {hi:g}]" for k, (lo, hi)
+                                                 in list(PAIR_RANGES.items())[:3]))
     try:
         ModelSpec.from_mapping(spec.model)
     except (TypeError, ValueError) as exc:
