@@ -217,6 +217,26 @@ def test_unexpected_error_fails_the_calibration_and_writes_no_stage(env, monkeyp
         assert s.scalar(select(func.count()).select_from(Study)) == 1  # the screening only
 
 
+def test_retry_keeps_the_studys_force(env) -> None:  # type: ignore[no-untyped-def]
+    client, _ = env
+    db = client.app.state.db  # type: ignore[attr-defined]
+    body = {"design": "table", "factors": [
+        {"name": "nut-nut.static_friction", "low": 0.4, "high": 0.8}],
+        "table": [{"nut-nut.static_friction": 0.5}]}
+    first = client.post("/v1/studies", json=body, headers=TOKEN).json()
+    drain(client)  # an identical stored result now exists
+    forced = client.post("/v1/studies", json={**body, "force": True}, headers=TOKEN).json()
+    job = queue.claim(db, "test", 30)
+    assert job is not None and forced["id"] != first["id"]
+    queue.fail(db, job, "boom", retryable=False)
+    r = client.post(f"/v1/studies/{forced['id']}/retry", headers=TOKEN)
+    assert r.status_code == 200, r.text
+    (run,) = client.get(f"/v1/studies/{forced['id']}/runs").json()["data"]
+    assert run["job_id"] != job.id
+    retried = client.get(f"/v1/jobs/{run['job_id']}").json()
+    assert retried["status"] == "queued" and not retried["reused"]
+
+
 def _job_count(client: TestClient, reused: bool | None = None) -> int:
     db = client.app.state.db  # type: ignore[attr-defined]
     with db.read_session() as s:

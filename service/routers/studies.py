@@ -272,7 +272,8 @@ def retry_study_runs(study_id: int, db: DB, settings: CurrentSettings) -> StudyP
             job = session.get(Job, run.job_id)
             if job is not None and job.status in ("failed", "cancelled"):
                 new = submit_stacking(session, settings, run.parameters, study.preset, run.seed,
-                                      model=req.get("model"), overrides=req.get("overrides"))
+                                      force=bool(req.get("force")), model=req.get("model"),
+                                      overrides=req.get("overrides"))
                 run.job_id = new.id
         study.cancelled = False
         session.flush()
