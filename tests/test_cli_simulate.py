@@ -111,7 +111,11 @@ def test_simulate_quick_writes_result_and_png(tmp_path, capsys):
     assert result["preset"] == "quick" and result["seed"] == 3
     assert result["parameters"]["nut-nut.static_friction"] == 0.6
     assert result["parameters"]["nut-nut.rolling_friction"] == 0.3
-    assert math.isfinite(result["angle_deg"]) and 5.0 < result["angle_deg"] < 80.0
-    assert result["n_generated"] > 20
+    assert math.isfinite(result["angle_deg"]) and 15.0 < result["angle_deg"] < 65.0
+    # what it prints is what it stored
+    assert f"{result['surface']['mean_deg']:.2f}" in captured.out
+    assert f"{result['silhouette']['mean_deg']:.2f}" in captured.out
+    assert result["n_generated"] == result["n_in_pile"] + result["n_loose"] + result["n_removed"]
+    assert result["n_generated"] > 80  # the quick cylinder filled to the rim
     png = (out / "pile_side.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 1000
