@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-from sqlalchemy import func, select
+from sqlalchemy import func, select, update
 
 from service import queue
 from service.db import Database
@@ -89,22 +89,27 @@ def test_lease_expiry_without_attempts_left_fails(db: Database) -> None:
 
 def test_heartbeat_keeps_lease(db: Database) -> None:
     _submit(db, 1)
-    job = queue.claim(db, "w1", lease_seconds=0.3)
+    job = queue.claim(db, "w1", lease_seconds=2.0)
     assert job is not None
-    for _ in range(4):
-        time.sleep(0.15)
-        assert queue.heartbeat(db, job, 0.3)
+    for _ in range(6):  # 3 s in all: past the 2 s lease, but renewed every 0.5 s
+        time.sleep(0.5)
+        assert queue.heartbeat(db, job, 2.0)
     assert queue.claim(db, "w2", lease_seconds=30) is None
 
 
 def test_failure_retries_with_backoff_then_fails(db: Database) -> None:
     (job_id,) = _submit(db, 1, max_attempts=2)
-    retry = queue.RetryStrategy(max_attempts=2, backoff_seconds=0.2)
+    retry = queue.RetryStrategy(max_attempts=2, backoff_seconds=60)
     job = queue.claim(db, "w", 30)
     assert job is not None
+    t0 = time.time()
     assert queue.fail(db, job, "boom", retry=retry) == "queued"
+    with db.read_session() as s:
+        row = s.get(Job, job_id)
+        assert row is not None and row.available_at >= t0 + 50
     assert queue.claim(db, "w", 30) is None  # not before the backoff delay
-    time.sleep(0.25)
+    with db.write_session() as s:  # let the delay pass without waiting for it
+        s.execute(update(Job).where(Job.id == job_id).values(available_at=time.time() - 1))
     job = queue.claim(db, "w", 30)
     assert job is not None and job.attempt == 2
     assert queue.fail(db, job, "boom again", retry=retry) == "failed"
@@ -179,11 +184,17 @@ def test_claim_is_atomic_across_processes(db: Database) -> None:
     ctx = mp.get_context("spawn")
     out: mp.Queue = ctx.Queue()  # type: ignore[type-arg]
     procs = [ctx.Process(target=_claim_all, args=(str(db.path), f"w{i}", out)) for i in range(4)]
-    for p in procs:
-        p.start()
-    claimed = [out.get(timeout=120) for _ in procs]
-    for p in procs:
-        p.join(timeout=30)
+    try:
+        for p in procs:
+            p.start()
+        claimed = [out.get(timeout=120) for _ in procs]
+        for p in procs:
+            p.join(timeout=30)
+    finally:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+                p.join(timeout=10)
     flat = [i for got in claimed for i in got]
     assert sorted(flat) == ids  # every job once, none twice
     with db.read_session() as s:

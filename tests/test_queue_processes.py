@@ -47,7 +47,9 @@ def test_pool_of_two_workers_shares_the_jobs(tmp_path: Path) -> None:
     server = ServerProcess(tmp_path / "demcal.sqlite", workers=2, **FAST).start()
     try:
         with server.client() as c:
-            workers = _wait(lambda: len(c.workers().data) == 2 and c.workers().data)
+            # both workers idle (started, polling) before anything is submitted
+            workers = _wait(lambda: len(ws := c.workers().data) == 2
+                            and all(w.state == "idle" for w in ws) and ws)
             assert all(w.alive for w in workers)
             jobs = [c.create_probe(duration_s=0.6, label=f"p{i}") for i in range(8)]
             done = c.wait_jobs([j.id for j in jobs], progress=False, timeout=60)
@@ -74,15 +76,18 @@ def test_kill9_mid_job_is_reclaimed_after_the_lease(tmp_path: Path) -> None:
             running = _wait(lambda: (j := c.get_job(job.id)).status == "running"
                             and j.progress is not None and j.progress.fraction > 0.1 and j)
             first.kill9()
-            killed_at = time.monotonic()
+            killed_at = time.time()
             second = WorkerProcess(db_path, **FAST).start()
             (done, after) = c.wait_jobs([job.id, bystander.id], progress=False, timeout=60)
             assert done.status == "succeeded" and after.status == "succeeded"
             assert done.attempts == 2 and done.worker_id != running.worker_id
-            # not taken over before the lease ran out (3 s from the last renewal)
-            assert time.monotonic() - killed_at >= 1.0
-            events = [e.event for e in c.job_events(job.id).data]
-            assert "lease_expired_requeued" in events and events[-1] == "succeeded"
+            events = c.job_events(job.id).data
+            names = [e.event for e in events]
+            assert "lease_expired_requeued" in names and names[-1] == "succeeded"
+            # not taken over before the lease ran out: 3 s from the last renewal, which was at
+            # most one 0.5 s heartbeat before the kill
+            expired = next(e for e in events if e.event == "lease_expired_requeued")
+            assert expired.at.timestamp() - killed_at >= 2.0
             assert c.job_result(job.id).payload["attempt"] == 2
     finally:
         for w in (first, second):
@@ -102,15 +107,18 @@ def test_kill9_mid_job_is_reclaimed_after_the_lease(tmp_path: Path) -> None:
 def test_server_restart_keeps_state_and_queue(tmp_path: Path) -> None:
     db_path = tmp_path / "demcal.sqlite"
     server = ServerProcess(db_path, workers=0, **FAST).start()
-    with server.client() as c:
-        sim = c.create_simulation(replicates=2, idempotency_key="restart-sim")
-        c.cancel_simulation(sim.id)  # its runs are real simulations: not this test's business
-        probes = [c.create_probe(duration_s=0.3) for _ in range(3)]
-        c.create_parameter_set("kept", {"nut-nut.static_friction": 0.6})
-    server.stop()
-    server = ServerProcess(db_path, workers=0, port=server.port, **FAST).start()
-    worker = WorkerProcess(db_path, **FAST).start()
     try:
+        with server.client() as c:
+            sim = c.create_simulation(replicates=2, idempotency_key="restart-sim")
+            c.cancel_simulation(sim.id)  # real simulations: not this test's business
+            probes = [c.create_probe(duration_s=0.3) for _ in range(3)]
+            c.create_parameter_set("kept", {"nut-nut.static_friction": 0.6})
+    finally:
+        server.stop()
+    server = ServerProcess(db_path, workers=0, port=server.port, **FAST).start()
+    worker = None
+    try:
+        worker = WorkerProcess(db_path, **FAST).start()
         with server.client() as c:
             assert c.get_parameter_set("kept").values["nut-nut.static_friction"] == 0.6
             again = c.create_simulation(replicates=2, idempotency_key="restart-sim")
@@ -119,7 +127,8 @@ def test_server_restart_keeps_state_and_queue(tmp_path: Path) -> None:
             done = c.wait_jobs([p.id for p in probes], progress=False, timeout=60)
             assert {j.status for j in done} == {"succeeded"}
     finally:
-        worker.stop()
+        if worker is not None:
+            worker.stop()
         server.stop()
 
 

@@ -30,6 +30,11 @@ def test_small_design_over_http_both_workers_and_analysis(tmp_path: Path) -> Non
     server = ServerProcess(db_path, workers=2, **REAL).start()
     try:
         with server.client() as c:
+            # both pool workers warmed up and polling before the runs are queued
+            deadline = time.monotonic() + 300
+            while not (len(ws := c.workers().data) == 2 and all(w.state == "idle" for w in ws)):
+                assert time.monotonic() < deadline, server.log()[-3000:]
+                time.sleep(0.2)
             study = c.create_study({
                 "design": "full-factorial", "center": 2, "preset": "quick", "overrides": SMALL,
                 "factors": [{"name": "nut-nut.static_friction", "low": 0.3, "high": 0.8},
@@ -144,16 +149,18 @@ def test_calibrate_command_end_to_end_small_scene(tmp_path: Path) -> None:
 
 def test_kill9_during_a_real_simulation(tmp_path: Path) -> None:
     db_path = tmp_path / "demcal.sqlite"
-    fast = {**REAL, "lease_seconds": 3, "heartbeat_seconds": 0.5}
+    fast = {**REAL, "lease_seconds": 10, "heartbeat_seconds": 1}
     server = ServerProcess(db_path, workers=0, **fast).start()
     first = WorkerProcess(db_path, **fast).start()
     second = None
     try:
         with server.client() as c:
-            sim = c.create_simulation(parameter_set="study-calibrated", preset="quick")
+            sim = c.create_simulation(parameter_set="study-calibrated", preset="quick",
+                                      overrides=SMALL)
             job_id = sim.jobs[0].id
             deadline = time.monotonic() + 300
-            while (j := c.get_job(job_id)).progress is None or j.progress.fraction < 0.2:
+            while ((j := c.get_job(job_id)).status != "running" or j.progress is None
+                   or j.progress.fraction < 0.2):
                 assert time.monotonic() < deadline
                 time.sleep(0.2)
             first.kill9()
