@@ -13,6 +13,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 from service.config import Settings
@@ -42,11 +43,14 @@ def worker_env(settings: Settings) -> dict[str, str]:
 class WorkerPool:
     """Start, supervise and stop ``size`` local worker processes."""
 
-    def __init__(self, settings: Settings, size: int | None = None, restart: bool = True):
+    def __init__(self, settings: Settings, size: int | None = None, restart: bool = True,
+                 max_backoff_seconds: float = 60.0):
         self.settings = settings
         self.size = settings.workers if size is None else size
         self.restart = restart
+        self.max_backoff_seconds = max_backoff_seconds
         self.processes: list[subprocess.Popen[bytes]] = []
+        self.restarts = 0
         self._stopping = threading.Event()
         self._supervisor: threading.Thread | None = None
 
@@ -63,16 +67,38 @@ class WorkerPool:
         return subprocess.Popen(worker_command(), env=worker_env(self.settings), cwd=_REPO_ROOT)
 
     def _supervise(self) -> None:
-        while not self._stopping.wait(1.0):
+        # a worker that keeps dying (broken engine, bad settings) is restarted after a delay
+        # that doubles each time, up to max_backoff_seconds; one that ran a minute resets it
+        n = len(self.processes)
+        delay = [0.0] * n
+        due = [0.0] * n
+        started = [time.monotonic()] * n
+        while not self._stopping.wait(0.5):
+            t = time.monotonic()
             for i, proc in enumerate(self.processes):
-                if proc.poll() is not None and not self._stopping.is_set():
-                    log.warning("worker pid %d exited with %s; restarting", proc.pid,
-                                proc.returncode)
+                if proc.poll() is None or self._stopping.is_set():
+                    continue
+                if due[i] == 0.0:
+                    ran = t - started[i]
+                    delay[i] = 1.0 if ran >= 60 or delay[i] == 0.0 else min(
+                        delay[i] * 2, self.max_backoff_seconds)
+                    due[i] = t + delay[i]
+                    log.warning("worker pid %d exited with %s; restarting in %.0f s", proc.pid,
+                                proc.returncode, delay[i])
+                if t >= due[i]:
                     self.processes[i] = self._spawn()
+                    self.restarts += 1
+                    started[i], due[i] = time.monotonic(), 0.0
 
     def stop(self, timeout: float = 10.0) -> None:
-        """SIGTERM every worker (each releases its job), then SIGKILL stragglers."""
+        """SIGTERM every worker (each releases its job), then SIGKILL stragglers.
+
+        The supervisor is stopped and joined first, so it cannot respawn a worker afterwards.
+        """
         self._stopping.set()
+        if self._supervisor is not None:
+            self._supervisor.join()
+            self._supervisor = None
         for proc in self.processes:
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)

@@ -182,3 +182,25 @@ def test_real_server_refuses_writes_without_the_token(tmp_path: Path, token: str
                 assert json.loads(out.stdout)["queue"]["queued"] == 1
     finally:
         server.stop()
+
+
+def test_pool_backs_off_a_crashing_worker_and_stop_leaves_nothing(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from service import pool
+    from service.config import Settings
+
+    monkeypatch.setattr(pool, "worker_command",
+                        lambda: [sys.executable, "-c", "import sys; sys.exit(3)"])
+    p = pool.WorkerPool(Settings(db_path=tmp_path / "p.sqlite"), size=1)
+    p.start()
+    try:
+        time.sleep(4.5)  # restarts after 1 s, then 2 s: two or three, not one per poll
+        assert 1 <= p.restarts <= 3
+    finally:
+        procs = list(p.processes)
+        supervisor = p._supervisor
+        p.stop()
+    assert supervisor is not None and not supervisor.is_alive()
+    assert all(proc.poll() is not None for proc in procs) and p.processes == []
+    time.sleep(1.5)  # a supervisor still running would have respawned by now
+    assert p.processes == []
