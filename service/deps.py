@@ -10,7 +10,7 @@ import hmac
 from collections.abc import Iterator
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request, status
+from fastapi import Depends, HTTPException, Query, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
@@ -54,3 +54,8 @@ ReadSession = Annotated[Session, Depends(read_session)]
 DB = Annotated[Database, Depends(get_db)]
 CurrentSettings = Annotated[Settings, Depends(get_settings_dep)]
 Auth = [Depends(require_token)]
+
+
+# list paging: negative values would reach SQLite as LIMIT -1 (unlimited)
+Skip = Annotated[int, Query(ge=0, description="rows to skip")]
+Limit = Annotated[int, Query(ge=0, le=1000, description="rows to return, at most 1000")]

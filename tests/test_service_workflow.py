@@ -358,3 +358,16 @@ def test_every_write_endpoint_needs_the_token(env) -> None:  # type: ignore[no-u
     ops = [op["operationId"] for p in paths.values() for op in p.values()]
     assert len(ops) == len(set(ops)) and "create_calibration" in ops and "create_study" in ops
     assert all(op.replace("_", "").isalnum() for op in ops)
+
+
+def test_list_paging_and_windows_are_bounded(env) -> None:  # type: ignore[no-untyped-def]
+    client, _ = env
+    for path in ("/v1/jobs", "/v1/simulations", "/v1/studies", "/v1/calibrations"):
+        for query, field in (("limit=-1", "limit"), ("limit=5000", "limit"),
+                             ("skip=-3", "skip")):
+            r = client.get(f"{path}?{query}")
+            assert r.status_code == 422, (path, query, r.text)
+            assert field in r.text
+        assert client.get(f"{path}?limit=10&skip=0").status_code == 200
+    r = client.get("/v1/throughput?window_s=-5")
+    assert r.status_code == 422 and "window_s" in r.text

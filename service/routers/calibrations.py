@@ -10,7 +10,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from service import queue, workflow
-from service.deps import DB, Auth, CurrentSettings, ReadSession
+from service.deps import DB, Auth, CurrentSettings, Limit, ReadSession, Skip
 from service.errors import NotFound
 from service.models import Calibration, CalibrationDecision, Study
 from service.parameters import resolve
@@ -131,11 +131,11 @@ def create_calibration(body: CalibrationCreate, db: DB, settings: CurrentSetting
 
 
 @router.get("/calibrations", response_model=CalibrationsPublic)
-def list_calibrations(session: ReadSession, skip: int = 0,
-                      limit: int = 100) -> CalibrationsPublic:
+def list_calibrations(session: ReadSession, skip: Skip = 0,
+                      limit: Limit = 100) -> CalibrationsPublic:
     """Calibrations, newest first."""
     rows = session.scalars(select(Calibration).order_by(Calibration.id.desc())
-                           .offset(skip).limit(min(limit, 1000))).all()
+                           .offset(skip).limit(limit)).all()
     total = session.scalar(select(func.count()).select_from(Calibration)) or 0
     return CalibrationsPublic(data=[calibration_public(session, c) for c in rows], count=total)
 

@@ -9,7 +9,7 @@ from fastapi.responses import FileResponse
 from sqlalchemy import func, select
 
 from service import queue
-from service.deps import DB, Auth, CurrentSettings, ReadSession
+from service.deps import DB, Auth, CurrentSettings, Limit, ReadSession, Skip
 from service.errors import NotFound
 from service.models import Job, JobEvent, JobKind, Result
 from service.schemas import (
@@ -27,14 +27,14 @@ router = APIRouter(tags=["jobs"])
 
 
 @router.get("/jobs", response_model=JobsPublic)
-def list_jobs(session: ReadSession, status: JobStatusName | None = None, skip: int = 0,
-              limit: int = 100) -> JobsPublic:
+def list_jobs(session: ReadSession, status: JobStatusName | None = None, skip: Skip = 0,
+              limit: Limit = 100) -> JobsPublic:
     """Jobs, newest first, optionally of one status."""
     q = select(Job)
     count_q = select(func.count()).select_from(Job)
     if status is not None:
         q, count_q = q.where(Job.status == status), count_q.where(Job.status == status)
-    rows = session.scalars(q.order_by(Job.id.desc()).offset(skip).limit(min(limit, 1000))).all()
+    rows = session.scalars(q.order_by(Job.id.desc()).offset(skip).limit(limit)).all()
     return JobsPublic(data=[job_public(j) for j in rows], count=session.scalar(count_q) or 0)
 
 

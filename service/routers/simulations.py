@@ -9,7 +9,7 @@ from fastapi.responses import FileResponse
 from sqlalchemy import func, select
 
 from service import queue
-from service.deps import DB, Auth, CurrentSettings, ReadSession
+from service.deps import DB, Auth, CurrentSettings, Limit, ReadSession, Skip
 from service.errors import NotFound
 from service.models import Job, Simulation
 from service.parameters import resolve
@@ -55,11 +55,11 @@ def create_simulation(body: SimulationCreate, db: DB, settings: CurrentSettings,
 
 
 @router.get("/simulations", response_model=SimulationsPublic)
-def list_simulations(session: ReadSession, skip: int = 0, limit: int = 100) -> SimulationsPublic:
+def list_simulations(session: ReadSession, skip: Skip = 0, limit: Limit = 100) -> SimulationsPublic:
     """Simulations, newest first."""
     total = session.scalar(select(func.count()).select_from(Simulation)) or 0
     rows = session.scalars(select(Simulation).order_by(Simulation.id.desc())
-                           .offset(skip).limit(min(limit, 1000))).all()
+                           .offset(skip).limit(limit)).all()
     return SimulationsPublic(data=[simulation_public(session, s) for s in rows], count=total)
 
 

@@ -23,7 +23,7 @@ from service.analysis import (
     reference_point,
     screening_of,
 )
-from service.deps import DB, Auth, CurrentSettings, ReadSession
+from service.deps import DB, Auth, CurrentSettings, Limit, ReadSession, Skip
 from service.errors import Conflict, InvalidInput, NotFound
 from service.models import Confirmation, Job, Study, StudyRun
 from service.studies import (
@@ -78,15 +78,15 @@ def create_study_endpoint(body: StudyCreate, db: DB, settings: CurrentSettings,
 
 
 @router.get("/studies", response_model=StudiesPublic)
-def list_studies(session: ReadSession, calibration_id: int | None = None, skip: int = 0,
-                 limit: int = 100) -> StudiesPublic:
+def list_studies(session: ReadSession, calibration_id: int | None = None, skip: Skip = 0,
+                 limit: Limit = 100) -> StudiesPublic:
     """Studies, newest first (``calibration_id``: the stages of one calibration)."""
     q = select(Study)
     cq = select(func.count()).select_from(Study)
     if calibration_id is not None:
         q, cq = (q.where(Study.calibration_id == calibration_id),
                  cq.where(Study.calibration_id == calibration_id))
-    rows = session.scalars(q.order_by(Study.id.desc()).offset(skip).limit(min(limit, 1000)))
+    rows = session.scalars(q.order_by(Study.id.desc()).offset(skip).limit(limit))
     return StudiesPublic(data=[study_public(session, s) for s in rows],
                          count=session.scalar(cq) or 0)
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from typing import Annotated
+
+from fastapi import APIRouter, Query
 from sqlalchemy import func, select
 
 from engine import ENGINE_VERSION
@@ -61,7 +63,10 @@ def list_workers(session: ReadSession, settings: CurrentSettings,
 
 
 @router.get("/throughput", response_model=ThroughputPublic)
-def get_throughput(session: ReadSession, window_s: float = 3600.0) -> ThroughputPublic:
+def get_throughput(
+    session: ReadSession,
+    window_s: Annotated[float, Query(gt=0, le=3.2e7, description="seconds, up to a year")] = 3600.0,
+) -> ThroughputPublic:
     """Jobs finished in the last ``window_s`` seconds, per hour, mean run and wait times."""
     t0 = now() - window_s
     rows = session.execute(
