@@ -1,6 +1,7 @@
 # demcal: the API service and the worker share this image (compose.yaml starts both).
 #   docker build -f docker/Dockerfile -t demcal .
-#   docker run -p 8000:8000 -v demcal-data:/data demcal            # API + 2 local workers
+#   docker run -p 127.0.0.1:8000:8000 -e DEMCAL_API_TOKEN=change-me -v demcal-data:/data demcal
+#   (API + 2 local workers; `demcal serve` refuses 0.0.0.0 without a token unless --allow-open)
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \

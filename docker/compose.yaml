@@ -1,5 +1,6 @@
 # demcal with the API and a separate worker service on one SQLite volume.
-#   docker compose -f docker/compose.yaml up --build
+#   DEMCAL_API_TOKEN=change-me docker compose -f docker/compose.yaml up --build
+# (the API listens on 0.0.0.0 inside the container and refuses to start without a token)
 #   docker compose -f docker/compose.yaml up --scale worker=3     # more workers
 # The database and numba's compiled-kernel cache live on the shared "demcal-data" volume, so
 # both survive restarts and only the first worker ever compiles the kernels.

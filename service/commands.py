@@ -46,6 +46,20 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port", type=int, help="port (DEMCAL_PORT; 8000)")
     p.add_argument("--workers", type=int,
                    help="local worker processes, 0 for none (DEMCAL_WORKERS; 2)")
+    p.add_argument("--allow-open", action="store_true",
+                   help="listen on a non-loopback interface without DEMCAL_API_TOKEN "
+                        "(anyone who can reach it may write)")
+
+
+def _is_loopback(host: str) -> bool:
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 _SETTING_FLAGS = ("db_path", "data_dir", "lease_seconds", "heartbeat_seconds", "max_attempts",
@@ -107,6 +121,12 @@ def serve_main(args: argparse.Namespace) -> int:
     from service.pool import WorkerPool
 
     settings = settings_from_args(args)
+    if not _is_loopback(settings.host) and settings.token is None and \
+            not getattr(args, "allow_open", False):
+        print(f"demcal serve: error: host {settings.host!r} is reachable from other machines "
+              "and no DEMCAL_API_TOKEN is set, so every write endpoint would be open; set a "
+              "token or pass --allow-open", file=sys.stderr)
+        return 2
     logging.basicConfig(level=settings.log_level.upper(),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     Database(settings.db_path, settings.busy_timeout_ms).create_all()

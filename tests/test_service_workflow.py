@@ -371,3 +371,15 @@ def test_list_paging_and_windows_are_bounded(env) -> None:  # type: ignore[no-un
         assert client.get(f"{path}?limit=10&skip=0").status_code == 200
     r = client.get("/v1/throughput?window_s=-5")
     assert r.status_code == 422 and "window_s" in r.text
+
+
+def test_serve_refuses_an_open_interface_without_a_token(monkeypatch, tmp_path, capsys) -> None:
+    from service.cli import main
+
+    monkeypatch.delenv("DEMCAL_API_TOKEN", raising=False)
+    code = main(["serve", "--host", "0.0.0.0", "--db", str(tmp_path / "x.sqlite"),
+                 "--workers", "0"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "DEMCAL_API_TOKEN" in err and "--allow-open" in err
+    assert not (tmp_path / "x.sqlite").exists()  # refused before anything was created
