@@ -10,7 +10,7 @@ import hmac
 from collections.abc import Iterator
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Query, Request, status
+from fastapi import Depends, Header, HTTPException, Query, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
@@ -59,3 +59,6 @@ Auth = [Depends(require_token)]
 # list paging: negative values would reach SQLite as LIMIT -1 (unlimited)
 Skip = Annotated[int, Query(ge=0, description="rows to skip")]
 Limit = Annotated[int, Query(ge=0, le=1000, description="rows to return, at most 1000")]
+
+# makes a POST safe to repeat: the same key and body return the first answer (200)
+IdempotencyKey = Annotated[str | None, Header(alias="Idempotency-Key", max_length=200)]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import statistics
 from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import Any
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session
@@ -78,10 +79,14 @@ def simulation_public(session: Session, sim: Simulation) -> SimulationPublic:
     )
 
 
-def check_replay(row: object | None, body_hash: str) -> bool:
-    """True when ``row`` (found by idempotency key) is a replay of this very request."""
+def earlier_request(session: Session, model: Any, key: str | None, body_hash: str) -> Any:
+    """The row an earlier request with this ``Idempotency-Key`` created, when this request is
+    its replay; None for no key or a new one. The same key with another body is a 409."""
+    if key is None:
+        return None
+    row = session.scalar(select(model).where(model.idempotency_key == key))
     if row is None:
-        return False
+        return None
     if getattr(row, "request_hash", body_hash) != body_hash:
         raise Conflict("idempotency key already used with a different request body")
-    return True
+    return row

@@ -3,14 +3,14 @@ decisions (screening -> steepest ascent -> Box-Behnken -> optimum -> confirmatio
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Any
 
-from fastapi import APIRouter, Header, Response, status
+from fastapi import APIRouter, Response, status
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from service import queue, workflow
-from service.deps import DB, Auth, CurrentSettings, Limit, ReadSession, Skip
+from service.deps import DB, Auth, CurrentSettings, IdempotencyKey, Limit, ReadSession, Skip
 from service.errors import NotFound
 from service.models import Calibration, CalibrationDecision, Study
 from service.parameters import resolve
@@ -23,12 +23,9 @@ from service.study_schemas import (
     DecisionOverride,
     DecisionPublic,
 )
-from service.views import check_replay
+from service.views import earlier_request
 
 router = APIRouter(tags=["calibrations"])
-IdempotencyKey = Annotated[str | None, Header(alias="Idempotency-Key", max_length=200)]
-
-
 def _get(session: Session, calibration_id: int) -> Calibration:
     cal = session.get(Calibration, calibration_id)
     if cal is None:
@@ -113,13 +110,10 @@ def create_calibration(body: CalibrationCreate, db: DB, settings: CurrentSetting
     the request is refused); the server moves it on as runs finish."""
     body_hash = queue.request_hash(body.model_dump(mode="json"))
     with db.write_session() as session:
-        if idempotency_key is not None:
-            earlier = session.scalar(select(Calibration)
-                                     .where(Calibration.idempotency_key == idempotency_key))
-            if check_replay(earlier, body_hash):
-                assert earlier is not None
-                response.status_code = status.HTTP_200_OK
-                return calibration_public(session, earlier)
+        earlier = earlier_request(session, Calibration, idempotency_key, body_hash)
+        if earlier is not None:  # a replay: the first answer again
+            response.status_code = status.HTTP_200_OK
+            return calibration_public(session, earlier)
         resolve(session, body.parameter_set, body.fixed, field="fixed")
         cal = Calibration(request=body.model_dump(mode="json"), status="running",
                           stage="screening", idempotency_key=idempotency_key,

@@ -2,25 +2,20 @@
 
 from __future__ import annotations
 
-from typing import Annotated
-
-from fastapi import APIRouter, Header, Response, status
+from fastapi import APIRouter, Response, status
 from fastapi.responses import FileResponse
 from sqlalchemy import func, select
 
 from service import queue
-from service.deps import DB, Auth, CurrentSettings, Limit, ReadSession, Skip
+from service.deps import DB, Auth, CurrentSettings, IdempotencyKey, Limit, ReadSession, Skip
 from service.errors import NotFound
 from service.models import Job, Simulation
 from service.parameters import resolve
 from service.schemas import ResultsPublic, SimulationCreate, SimulationPublic, SimulationsPublic
 from service.submit import resolve_model, submit_stacking
-from service.views import check_replay, result_public, results_of, simulation_public
+from service.views import earlier_request, result_public, results_of, simulation_public
 
 router = APIRouter(tags=["simulations"])
-
-IdempotencyKey = Annotated[str | None, Header(alias="Idempotency-Key", max_length=200)]
-
 
 @router.post("/simulations", response_model=SimulationPublic,
              status_code=status.HTTP_201_CREATED, dependencies=Auth,
@@ -34,13 +29,10 @@ def create_simulation(body: SimulationCreate, db: DB, settings: CurrentSettings,
     body_hash = queue.request_hash(body.model_dump(mode="json"))
     resolve_model(body.model)  # 422 before anything is written
     with db.write_session() as session:
-        if idempotency_key is not None:
-            earlier = session.scalar(select(Simulation)
-                                     .where(Simulation.idempotency_key == idempotency_key))
-            if check_replay(earlier, body_hash):
-                assert earlier is not None
-                response.status_code = status.HTTP_200_OK
-                return simulation_public(session, earlier)
+        earlier = earlier_request(session, Simulation, idempotency_key, body_hash)
+        if earlier is not None:  # a replay: the first answer again
+            response.status_code = status.HTTP_200_OK
+            return simulation_public(session, earlier)
         label, values = resolve(session, body.parameter_set, body.parameters)
         sim = Simulation(parameter_set=label, parameters=values, preset=body.preset,
                          replicates=body.replicates, seed=body.seed, force=body.force,

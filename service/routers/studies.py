@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Header, Query, Response, status
+from fastapi import APIRouter, Query, Response, status
 from sqlalchemy import func, select
 
 from service import queue
@@ -23,7 +23,7 @@ from service.analysis import (
     reference_point,
     screening_of,
 )
-from service.deps import DB, Auth, CurrentSettings, Limit, ReadSession, Skip
+from service.deps import DB, Auth, CurrentSettings, IdempotencyKey, Limit, ReadSession, Skip
 from service.errors import Conflict, InvalidInput, NotFound
 from service.models import Confirmation, Job, Study, StudyRun
 from service.studies import (
@@ -51,12 +51,9 @@ from service.study_schemas import (
     StudyPublic,
     StudyRunsPublic,
 )
-from service.views import aggregate_status, check_replay
+from service.views import aggregate_status, earlier_request
 
 router = APIRouter(tags=["studies"])
-IdempotencyKey = Annotated[str | None, Header(alias="Idempotency-Key", max_length=200)]
-
-
 @router.post("/studies", response_model=StudyPublic, status_code=status.HTTP_201_CREATED,
              dependencies=Auth, name="create_study")
 def create_study_endpoint(body: StudyCreate, db: DB, settings: CurrentSettings,
@@ -65,13 +62,10 @@ def create_study_endpoint(body: StudyCreate, db: DB, settings: CurrentSettings,
     """Expand a design request into runs and queue one job per run (all or nothing)."""
     body_hash = queue.request_hash(body.model_dump(mode="json"))
     with db.write_session() as session:
-        if idempotency_key is not None:
-            earlier = session.scalar(select(Study).where(Study.idempotency_key
-                                                         == idempotency_key))
-            if check_replay(earlier, body_hash):
-                assert earlier is not None
-                response.status_code = status.HTTP_200_OK
-                return study_public(session, earlier)
+        earlier = earlier_request(session, Study, idempotency_key, body_hash)
+        if earlier is not None:  # a replay: the first answer again
+            response.status_code = status.HTTP_200_OK
+            return study_public(session, earlier)
         study = create_study(session, settings, body, idempotency_key=idempotency_key,
                              request_hash=body_hash)
         return study_public(session, study)
