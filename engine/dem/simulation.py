@@ -411,16 +411,20 @@ class Simulation:
         return self.s_pos[: self.ns][mask].copy(), self.s_radius[: self.ns][mask].copy(), \
             self.s_body[: self.ns][mask].copy()
 
-    def body_state(self, b: int) -> dict:
-        """Position, quaternion, velocity and angular velocity of body b (SI, lists)."""
+    def body_states(self, bodies: Sequence[int] | np.ndarray) -> list[dict]:
+        """Position, quaternion, velocity and angular velocity (SI, lists) and whether it is
+        still in the scene, for each given body; one refresh for all."""
         self.refresh()
-        return {
-            "position": self.b_pos[b].tolist(),
-            "quaternion": self.b_quat[b].tolist(),
-            "velocity": self.b_vel[b].tolist(),
-            "angular_velocity": self.b_omega[b].tolist(),
-            "active": bool(self.b_state[b] != 0),
-        }
+        idx = np.asarray(bodies, dtype=np.int64)
+        columns = zip(self.b_pos[idx].tolist(), self.b_quat[idx].tolist(),
+                      self.b_vel[idx].tolist(), self.b_omega[idx].tolist(),
+                      (self.b_state[idx] != 0).tolist(), strict=True)
+        return [{"position": p, "quaternion": q, "velocity": v, "angular_velocity": w,
+                 "active": a} for p, q, v, w, a in columns]
+
+    def body_state(self, b: int) -> dict:
+        """The state of one body (see ``body_states``)."""
+        return self.body_states([b])[0]
 
     def contact_pairs(self) -> set[tuple[int, int]]:
         """The sphere pairs in geometric contact now (from the Verlet list)."""

@@ -565,16 +565,10 @@ def build_simulation(spec: Mapping[str, Any] | SceneSpec, body_capacity: int | N
 
 
 def _states(sim: Simulation, spec: SceneSpec, bodies: list[int]) -> list[BodyState]:
-    """The state of every body (what ``Simulation.body_state`` gives, one refresh for all)."""
-    sim.refresh()
-    idx = list(bodies)
-    pos, quat = sim.b_pos[idx].tolist(), sim.b_quat[idx].tolist()
-    vel, omega = sim.b_vel[idx].tolist(), sim.b_omega[idx].tolist()
-    active = (sim.b_state[idx] != 0).tolist()
-    return [BodyState(index=i, template=b.template, material=b.material, position=pos[i],
-                      quaternion=quat[i], velocity=vel[i], angular_velocity=omega[i],
-                      active=active[i])
-            for i, b in enumerate(spec.bodies)]
+    """The state of every body of the scene, in the order of ``spec.bodies``."""
+    states = sim.body_states(bodies)
+    return [BodyState(index=i, template=b.template, material=b.material, **st)
+            for i, (b, st) in enumerate(zip(spec.bodies, states, strict=True))]
 
 
 def run_scene(
