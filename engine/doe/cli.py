@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -32,6 +31,7 @@ from engine.doe.designs import (
 )
 from engine.doe.errors import DoeError
 from engine.doe.factors import Factor
+from engine.doe.jsonsafe import json_safe
 from engine.params import BUILTIN_PARAMETER_SETS, ParameterError, parse_assignment
 
 DESIGN_CHOICES = {
@@ -302,17 +302,6 @@ def _reference(items: Sequence[str] | None) -> dict[str, float] | None:
     return out
 
 
-def _json_safe(obj: Any) -> Any:
-    """NaN/inf -> None, recursively, so the report is strict JSON."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    return obj
-
-
 def _analyse(args: argparse.Namespace) -> int:
     from engine.doe.csvio import read_design_csv
     from engine.doe.model import fit_model
@@ -386,7 +375,7 @@ def _analyse(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
         report["plots"] = [p.name for p in plots]
         (out / "analysis.json").write_text(
-            json.dumps(_json_safe(report), indent=2, allow_nan=False), encoding="utf-8"
+            json.dumps(json_safe(report), indent=2, allow_nan=False), encoding="utf-8"
         )
         print(f"\nwrote {out / 'analysis.json'}" + (f" and {len(plots)} plots" if plots else ""))
     return 0

@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import stats
 
 from engine.doe.errors import DoeError
+from engine.doe.jsonsafe import json_safe
 from engine.doe.model import FittedModel
 
 
@@ -49,10 +50,7 @@ class Confirmation:
     def to_dict(self) -> dict[str, Any]:
         d = dict(self.__dict__)
         d["verdict"] = self.verdict
-        for key, v in d.items():
-            if isinstance(v, float) and not math.isfinite(v):
-                d[key] = None
-        return d
+        return json_safe(d)
 
     def to_text(self) -> str:
         lines = [

@@ -27,9 +27,10 @@ from typing import Any
 
 import numpy as np
 
-from engine.doe.designs import Design, _clean, _jsonable, plackett_burman_matrix
+from engine.doe.designs import Design, _clean, plackett_burman_matrix
 from engine.doe.errors import DoeError
 from engine.doe.factors import Factor, coded_matrix, factor_label
+from engine.doe.jsonsafe import json_safe
 from engine.params import file_error_reason
 
 _MAGIC = "# demcal design v1"
@@ -45,7 +46,7 @@ def design_csv_text(design: Design, responses: Sequence[str] = ("angle",)) -> st
         buf.write(f"# factor: {factor_label(j)} {f.name} low={f.low!r} high={f.high!r}\n")
     for name, value in design.fixed.items():
         buf.write(f"# fixed: {name}={value!r}\n")
-    buf.write("# info: " + json.dumps(_jsonable(design.info), sort_keys=True) + "\n")
+    buf.write("# info: " + json.dumps(json_safe(design.info), sort_keys=True) + "\n")
     cols = list(dict.fromkeys([*design.responses, *responses]))
     for name in cols:
         if name in design.factor_names or name in _META_COLUMNS:

@@ -37,6 +37,7 @@ from engine.doe.factors import (
     natural_matrix,
     require_engine_names,
 )
+from engine.doe.jsonsafe import json_safe
 from engine.params import (
     DEFAULT_PARAMETERS,
     PARAMETER_SPECS,
@@ -193,7 +194,7 @@ class Design:
             "fixed": dict(self.fixed),
             "dummy": None if self.dummy is None else self.dummy.tolist(),
             "point_types": list(self.point_types),
-            "info": _jsonable(self.info),
+            "info": json_safe(self.info),
             "responses": {
                 k: [None if not np.isfinite(x) else float(x) for x in v]
                 for k, v in self.responses.items()
@@ -243,16 +244,6 @@ def _clean(x: float) -> float:
     return float(f"{float(x):.12g}")
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
 
 
 def _point_type(row: NDArray[np.float64]) -> str:
