@@ -60,6 +60,7 @@ class StackingResult(BaseModel):
     n_in_pile: int
     n_loose: int  # on the plate but not part of the pile (rolled away)
     n_removed: int  # left the plate and were deleted
+    n_on_tube: int = 0  # lay across the tube's top rim and were lifted away with it
     n_spilled: int  # outside the cylinder when the fill ended
     stages: list[StageRecord]
     steps: int

@@ -115,7 +115,8 @@ def test_simulate_quick_writes_result_and_png(tmp_path, capsys):
     # what it prints is what it stored
     assert f"{result['surface']['mean_deg']:.2f}" in captured.out
     assert f"{result['silhouette']['mean_deg']:.2f}" in captured.out
-    assert result["n_generated"] == result["n_in_pile"] + result["n_loose"] + result["n_removed"]
+    assert result["n_generated"] == (result["n_in_pile"] + result["n_loose"]
+                                     + result["n_removed"] + result["n_on_tube"])
     assert result["n_generated"] > 80  # the quick cylinder filled to the rim
     png = (out / "pile_side.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 1000

@@ -22,7 +22,8 @@ def test_quick_run_forms_a_cone_and_accounts_for_every_nut(quick_pair):
     r, _ = quick_pair
     assert r.n_generated >= 80  # the 80 x 120 mm cylinder filled to the rim
     assert r.n_spilled == 0  # filled without spilling
-    assert r.n_generated == r.n_in_pile + r.n_loose + r.n_removed
+    assert r.n_generated == r.n_in_pile + r.n_loose + r.n_removed + r.n_on_tube
+    assert r.n_on_tube == 0  # a flush fill leaves nothing on the tube's top rim
     assert r.n_in_pile >= 0.9 * r.n_generated
     # a cone: the pile is several nuts high, narrower than the plate, with sloping flanks
     assert r.pile_height_mm > 40.0  # more than three nut thicknesses

@@ -199,7 +199,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
           f"{r.silhouette.sd_deg:.2f} deg ({r.silhouette.n} flanks)")
     print(f"atan(2H/D) bound:            {r.height_ratio_angle_deg:6.2f} deg")
     print(f"nuts: {r.n_generated} generated, {r.n_in_pile} in the pile, {r.n_spilled} spilled "
-          f"during the fill, {r.n_removed} left the plate")
+          f"during the fill, {r.n_removed} left the plate"
+          + (f", {r.n_on_tube} lifted away on the tube's rim" if r.n_on_tube else ""))
     print(f"pile: height {r.pile_height_mm:.1f} mm, base radius {r.pile_base_radius_mm:.1f} mm")
     sim_time = sum(s.sim_time_s for s in r.stages)
     print(f"preset {r.preset}, seed {r.seed}: {sim_time:.2f} s simulated in {r.wall_s:.1f} s "

@@ -322,15 +322,26 @@ def run_stacking(
     sim.set_wall_velocity(cyl, (0.0, 0.0, settings.lift_speed))
     reason = "time cap"
     clearance = settings.lift_clearance_mm / 1000.0
+    def riding(act: np.ndarray) -> np.ndarray:
+        # clumps lying across the tube's top rim (an overfilled tube leaves some there) rise
+        # with it: their centre stays within a bounding radius of the top
+        top_rim = sim.w_point[cyl, 2] + hc
+        return sim.b_pos[act, 2] > top_rim - sim.b_bound[act]
+
     while sim.time - t0 < lift_cap:
         clock.advance()
         act = sim.active()
+        act = act[~riding(act)]
         top = float(sphere_tops(act).max()) if act.size else 0.0
         if sim.w_point[cyl, 2] > top + clearance:
             reason = "rim cleared the pile"
             break
     sim.set_wall_velocity(cyl, (0.0, 0.0, 0.0))
-    sim.w_active[cyl] = 0  # out of reach now; it no longer takes part
+    # the lab lifts the tube away with whatever lies on it; the tube leaves the scene
+    act = sim.active()
+    carried = act[riding(act)]
+    sim.remove_bodies(carried)
+    sim.w_active[cyl] = 0
     close("lift", reason, t0, s0, w0)
 
     settle("settle2", 3, settings.final_settle_cap)
@@ -361,6 +372,7 @@ def run_stacking(
         n_in_pile=meas.n_in_pile,
         n_loose=int(on_plate.size) - meas.n_in_pile,
         n_removed=clock.removed,
+        n_on_tube=int(carried.size),
         n_spilled=n_spilled,
         stages=stages,
         steps=sim.steps,
