@@ -29,7 +29,7 @@ from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 
 from service.db import Database
-from service.models import FINISHED, Job, JobEvent, JobKind, JobStatus, Result, now
+from service.models import Job, JobEvent, JobKind, JobStatus, Result, now
 
 
 class LeaseLost(RuntimeError):
@@ -299,10 +299,6 @@ def depth(session: Session) -> dict[str, int]:
     for status, n in session.execute(select(Job.status, func.count()).group_by(Job.status)):
         counts[status] = n
     return counts
-
-
-def is_finished(status: str) -> bool:
-    return status in {s.value for s in FINISHED}
 
 
 def release(db: Database, job: ClaimedJob, reason: str = "worker stopping") -> bool:
