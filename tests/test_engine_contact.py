@@ -79,3 +79,26 @@ def test_clipped_normal_force_raises_restitution():
     sim.run(int(3 * tc / sim.dt))
     realised = sim.b_vel[1, 2] - sim.b_vel[0, 2]
     assert 0.52 < realised < 0.60
+
+
+@pytest.mark.parametrize("e", [0.32, 0.6])
+def test_nut_dropped_flat_on_steel_rebounds_at_the_input_restitution(e):
+    # the lab's restitution test, virtually: a nut falls lying flat; only its 7.5 mm middle
+    # sphere, right under the centre of mass, touches, so no spin is induced and the normal
+    # rebound ratio is the input e with the clump's mass as m*
+    from engine.dem.templates import NUT_TEMPLATE
+
+    nut = Material("nut", 875.4, 0.34, 7.09e6)
+    steel = Material("steel", 7850.0, 0.3, 7.0e10)
+    pair = PairProperties(restitution=e, static_friction=0.58, rolling_friction=0.46)
+    v0 = 1.98  # m/s, a 200 mm free fall
+    e_star = 1.0 / ((1 - 0.34**2) / nut.youngs_modulus + (1 - 0.09) / steel.youngs_modulus)
+    tc = hertz_contact_time(NUT_TEMPLATE.mass(nut.density), 0.0075, e_star, v0)
+    sim = one_material_sim(nut, pair, dt=tc / 200, gravity=(0.0, 0.0, 0.0), wall=steel,
+                           model={"rolling": "type_a"})
+    sim.add_plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), "steel")
+    sim.add_body(NUT_TEMPLATE, "nut", (0.0, 0.0, 0.0075 + 1e-7), velocity=(0.0, 0.0, -v0))
+    sim.run(int(2 * tc / sim.dt))
+    assert sim.b_pos[0, 2] > 0.0075  # it has left the plate
+    assert sim.b_vel[0, 2] / v0 == pytest.approx(e, abs=0.01)
+    assert abs(sim.b_omega[0]).max() < 1e-9  # a central impact turns nothing
