@@ -25,12 +25,12 @@ from engine.doe.errors import DoeError
 from engine.doe.factors import Factor, as_factors, coded_matrix
 from engine.params import ParameterError, validate_parameters
 from service.config import Settings
-from service.errors import Conflict, InvalidInput, NotFound
+from service.errors import Conflict, InvalidInput
 from service.models import Job, Result, Study, StudyRun
 from service.parameters import resolve
 from service.study_schemas import FactorIn, StudyCreate, StudyPublic, StudyRunPublic
 from service.submit import resolve_model, submit_stacking
-from service.views import aggregate_status
+from service.views import aggregate_status, fetch
 
 MAX_STUDY_RUNS = 2000
 """Most runs one study may plan: each is a queued job written in one transaction."""
@@ -245,10 +245,7 @@ def add_runs(session: Session, settings: Settings, study: Study, runs: Sequence[
 
 
 def get_study(session: Session, study_id: int) -> Study:
-    study = session.get(Study, study_id)
-    if study is None:
-        raise NotFound("study", study_id)
-    return study
+    return fetch(session, Study, study_id, "study")
 
 
 def study_factors(study: Study) -> list[Factor]:

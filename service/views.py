@@ -10,7 +10,7 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from service.errors import Conflict
+from service.errors import Conflict, NotFound
 from service.models import Job, Result, Simulation
 from service.schemas import JobPublic, ResultPublic, SimulationPublic, SimulationSummary
 
@@ -77,6 +77,14 @@ def simulation_public(session: Session, sim: Simulation) -> SimulationPublic:
         created_at=sim.created_at,  # type: ignore[arg-type]
         jobs=[job_public(j) for j in jobs], summary=summary,
     )
+
+
+def fetch(session: Session, model: Any, key: int, what: str) -> Any:
+    """The row of ``model`` with primary key ``key``; a 404 naming ``what`` when there is none."""
+    row = session.get(model, key)
+    if row is None:
+        raise NotFound(what, key)
+    return row
 
 
 def earlier_request(session: Session, model: Any, key: str | None, body_hash: str) -> Any:

@@ -11,7 +11,6 @@ from sqlalchemy.orm import Session
 
 from service import queue, workflow
 from service.deps import DB, Auth, CurrentSettings, IdempotencyKey, Limit, ReadSession, Skip
-from service.errors import NotFound
 from service.models import Calibration, CalibrationDecision, Study
 from service.parameters import resolve
 from service.studies import run_rows
@@ -23,14 +22,11 @@ from service.study_schemas import (
     DecisionOverride,
     DecisionPublic,
 )
-from service.views import earlier_request
+from service.views import earlier_request, fetch
 
 router = APIRouter(tags=["calibrations"])
 def _get(session: Session, calibration_id: int) -> Calibration:
-    cal = session.get(Calibration, calibration_id)
-    if cal is None:
-        raise NotFound("calibration", calibration_id)
-    return cal
+    return fetch(session, Calibration, calibration_id, "calibration")
 
 
 def calibration_public(session: Session, cal: Calibration) -> CalibrationPublic:

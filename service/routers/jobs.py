@@ -21,7 +21,7 @@ from service.schemas import (
     ProbeCreate,
     ResultPublic,
 )
-from service.views import job_public, result_public
+from service.views import fetch, job_public, result_public
 
 router = APIRouter(tags=["jobs"])
 
@@ -39,10 +39,7 @@ def list_jobs(session: ReadSession, status: JobStatusName | None = None, skip: S
 
 
 def _job(session: ReadSession, job_id: int) -> Job:
-    job = session.get(Job, job_id)
-    if job is None:
-        raise NotFound("job", job_id)
-    return job
+    return fetch(session, Job, job_id, "job")
 
 
 @router.get("/jobs/{job_id}", response_model=JobPublic)

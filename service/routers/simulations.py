@@ -13,7 +13,7 @@ from service.models import Job, Simulation
 from service.parameters import resolve
 from service.schemas import ResultsPublic, SimulationCreate, SimulationPublic, SimulationsPublic
 from service.submit import resolve_model, submit_stacking
-from service.views import earlier_request, result_public, results_of, simulation_public
+from service.views import earlier_request, fetch, result_public, results_of, simulation_public
 
 router = APIRouter(tags=["simulations"])
 
@@ -56,10 +56,7 @@ def list_simulations(session: ReadSession, skip: Skip = 0, limit: Limit = 100) -
 
 
 def _get(session: ReadSession, simulation_id: int) -> Simulation:
-    sim = session.get(Simulation, simulation_id)
-    if sim is None:
-        raise NotFound("simulation", simulation_id)
-    return sim
+    return fetch(session, Simulation, simulation_id, "simulation")
 
 
 @router.get("/simulations/{simulation_id}", response_model=SimulationPublic)
