@@ -1,0 +1,509 @@
+"""Bayesian calibration to a target: sequential design on a GP surrogate, ask/tell.
+
+The procedure (docs/calibration.md gives the reasoning):
+
+1. start: a maximin Latin hypercube (``engine.doe.designs.latin_hypercube``) of ``n_start - 1``
+   points plus the design centre run twice, so that the first fit already sees a replicate;
+2. search, in batches of ``batch_size`` (one run per worker): fit one GP per observable; the
+   acquisition is the probability that the mean response lies within the tolerance of the target,
+   ``p(x) = prod_j P(|f_j(x) - t_j| < tol_j)`` (the product: the observables' GPs are
+   independent); the batch's first point maximises it, each further point maximises it times a
+   local penalty ``1 - exp(-d^2 / 2)`` (``d`` the distance to the points already in the batch in
+   units of the length-scales, capped at the box width) so that one batch does not run the same
+   setting twice;
+3. stop when the recommended point has ``p >= p_stop`` and every posterior sd there is at most
+   ``sd_stop`` times its tolerance, or when the budget leaves just enough runs to confirm;
+4. confirmation: ``confirmation_runs`` replicates at the recommended point; each observable's
+   mean gets its Student-t interval; the calibration is confirmed when every interval covers
+   its target. A failed confirmation returns to the search (its runs join the data) while the
+   budget allows.
+
+The answer is a set (:class:`BayesResult`): the credible set, the points whose
+``(1 - set_alpha)`` posterior interval of every response reaches the target's tolerance band, so
+a setting whose true mean lies within the tolerance belongs to it with probability
+``1 - set_alpha`` (pointwise, Bonferroni over observables); a sample of settings drawn with
+probability proportional to ``p(x)`` over the box (the posterior of the setting given that the
+test is matched, under a uniform prior), its spread per factor; one recommended point by a
+stated rule; and the factors whose main effect on the fitted surface is below a quarter of the
+tolerance, reported as having no effect.
+
+The object holds no simulator: :meth:`BayesCalibration.ask` returns the next settings to run
+and :meth:`BayesCalibration.tell` records what they gave. ``ask`` is a pure function of the
+settings and the runs told so far, so a service can rebuild the object from stored runs at any
+time and get the same proposals.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import stats
+from scipy.stats import qmc
+
+from engine.calib.surrogate import GPSurrogate
+from engine.doe.designs import latin_hypercube
+from engine.doe.factors import Factor, as_factors
+from engine.doe.jsonsafe import json_safe
+
+PURPOSES = ("start", "search", "confirmation")
+
+
+@dataclass(frozen=True)
+class Target:
+    """One observable to match: its name, the measured value and the tolerance (half-width,
+    same units) within which a simulated mean counts as matching."""
+
+    name: str
+    value: float
+    tolerance: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.value) and self.tolerance > 0):
+            raise ValueError(f"{self.name}: give a finite target and a positive tolerance")
+
+
+@dataclass(frozen=True)
+class BayesSettings:
+    n_start: int | None = None  # default: k + 3 (the centre twice and an LHS of k + 2)
+    batch_size: int = 2
+    max_simulations: int = 24  # every run counts, confirmations included
+    confirmation_runs: int = 3
+    p_stop: float = 0.9
+    sd_stop: float = 0.5  # posterior sd at the point <= sd_stop * tolerance
+    alpha: float = 0.05  # confirmation interval: 100 (1 - alpha) %
+    set_alpha: float = 0.1  # credible set at 90 %
+    n_candidates: int = 2048
+    n_sample: int = 400
+    reference: Mapping[str, float] | None = None  # natural; the recommended point's rule
+    seed: int = 0
+
+    def start_size(self, k: int) -> int:
+        return self.n_start if self.n_start is not None else k + 3
+
+
+@dataclass(frozen=True)
+class Proposal:
+    """One run to make: natural values by factor name, coded values, why, and its batch."""
+
+    point: dict[str, float]
+    coded: tuple[float, ...]
+    purpose: str
+    batch: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"point": self.point, "coded": list(self.coded), "purpose": self.purpose,
+                "batch": self.batch}
+
+
+@dataclass(frozen=True)
+class Observation:
+    coded: tuple[float, ...]
+    values: dict[str, float]
+    purpose: str
+    batch: int
+
+
+@dataclass
+class ConfirmationResult:
+    point: dict[str, float]
+    n: int
+    batch: int
+    per_target: dict[str, dict[str, float]]  # mean, sd, low, high, target, covered
+    confirmed: bool
+
+    def to_dict(self) -> dict[str, Any]:
+        return json_safe(dict(self.__dict__))
+
+
+@dataclass
+class BayesResult:
+    """The answer: status, the recommended point, the equivalent set, diagnostics."""
+
+    status: str  # "confirmed", "not confirmed", "running"
+    factors: list[dict[str, Any]]
+    targets: list[dict[str, Any]]
+    n_simulations: int
+    recommended: dict[str, Any]
+    equivalent_set: dict[str, Any]
+    factor_effects: list[dict[str, Any]]
+    noise: dict[str, Any]
+    confirmations: list[ConfirmationResult]
+    history: list[dict[str, Any]]
+    sample: list[dict[str, float]] = field(default_factory=list)
+
+    @property
+    def confirmed(self) -> bool:
+        return self.status == "confirmed"
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dict(self.__dict__)
+        d["confirmations"] = [c.to_dict() for c in self.confirmations]
+        return json_safe(d)
+
+    def to_text(self) -> str:
+        rec = self.recommended
+        lines = [f"Bayesian calibration: {self.status} after {self.n_simulations} simulations"]
+        for t in self.targets:
+            lines.append(f"  target {t['name']} = {t['value']:g} +- {t['tolerance']:g}")
+        lines.append(f"Recommended point ({rec['rule']}), P(within tolerance) "
+                     f"{rec['probability']:.3f}:")
+        for name, v in rec["point"].items():
+            lines.append(f"  {name} = {v:.4g}")
+        for name, m in rec["predicted"].items():
+            lines.append(f"  predicted {name} {m['mean']:.3f} (sd {m['sd']:.3f})")
+        es = self.equivalent_set
+        lines.append(f"Equivalent set: {100 * es['level']:g} % credible set covers "
+                     f"{100 * es['box_fraction']:.1f} % of the box; sample of {es['n_sample']} "
+                     "settings drawn with probability p(x):")
+        lines.append(f"  {'factor':<28}{'mean':>10}{'sd':>10}{'5 %':>10}{'95 %':>10}"
+                     f"{'set min':>10}{'set max':>10}")
+        for name, s in es["spread"].items():
+            lines.append(f"  {name:<28}{s['mean']:>10.4g}{s['sd']:>10.3g}{s['q05']:>10.4g}"
+                         f"{s['q95']:>10.4g}{s['set_min']:>10.4g}{s['set_max']:>10.4g}")
+        lines.append("Factor effects (main-effect range on the surface; length-scale, coded):")
+        for fe in self.factor_effects:
+            flag = "  no effect" if fe["no_effect"] else ""
+            ls = ", ".join(f"{v:.3g}" for v in fe["length_scale"].values())
+            rg = ", ".join(f"{v:.3g}" for v in fe["main_effect_range"].values())
+            lines.append(f"  {fe['name']:<28} range {rg}; length-scale {ls}{flag}")
+        for name, n in self.noise.items():
+            pe = n.get("pure_error_sd")
+            lines.append(f"Noise {name}: {n['mode']}, sd {n['sd']:.3f}" + (
+                f" (replicates: sd {pe:.3f} on {n['pure_error_df']} df)" if pe else ""))
+        for c in self.confirmations:
+            lines.append(f"Confirmation (batch {c.batch}, {c.n} runs): "
+                         + ("confirmed" if c.confirmed else "not confirmed"))
+            for name, r in c.per_target.items():
+                lines.append(f"  {name}: mean {r['mean']:.3f}, sd {r['sd']:.3f}, "
+                             f"{100 * (1 - r['alpha']):g} % interval [{r['low']:.3f}, "
+                             f"{r['high']:.3f}] vs target {r['target']:g}")
+        return "\n".join(lines)
+
+
+def t_interval(values: Sequence[float], alpha: float = 0.05) -> tuple[float, float, float, float]:
+    """Mean, sd (ddof 1) and the Student-t ``100 (1 - alpha)`` % interval of the mean."""
+    v = np.asarray(values, dtype=float)
+    mean = float(v.mean())
+    if v.size < 2:
+        return mean, math.nan, -math.inf, math.inf
+    sd = float(v.std(ddof=1))
+    half = float(stats.t.ppf(1 - alpha / 2, v.size - 1)) * sd / math.sqrt(v.size)
+    return mean, sd, mean - half, mean + half
+
+
+def within_probability(mu: NDArray[np.float64], sd: NDArray[np.float64],
+                       target: Target) -> NDArray[np.float64]:
+    """P(|f - t| < tol) for f ~ N(mu, sd^2)."""
+    hi = stats.norm.cdf((target.value + target.tolerance - mu) / sd)
+    lo = stats.norm.cdf((target.value - target.tolerance - mu) / sd)
+    return np.clip(hi - lo, 0.0, 1.0)
+
+
+class BayesCalibration:
+    """Ask/tell Bayesian calibration of ``factors`` (natural ranges) against ``targets``."""
+
+    def __init__(self, factors: Sequence[Factor], targets: Sequence[Target],
+                 settings: BayesSettings | None = None) -> None:
+        self.factors = as_factors(factors)
+        self.targets = list(targets)
+        if not self.targets:
+            raise ValueError("give at least one target")
+        if len({t.name for t in self.targets}) != len(self.targets):
+            raise ValueError("targets must have distinct names")
+        self.settings = settings or BayesSettings()
+        self.k = len(self.factors)
+        s = self.settings
+        if s.batch_size < 1 or s.confirmation_runs < 2:
+            raise ValueError("batch_size >= 1 and confirmation_runs >= 2 (an interval needs 2)")
+        if s.max_simulations < self.settings.start_size(self.k) + s.confirmation_runs:
+            raise ValueError("max_simulations must allow the start design and a confirmation")
+        self.observations: list[Observation] = []
+        self._fit_cache: tuple[int, dict[str, GPSurrogate]] | None = None
+        sob = qmc.Sobol(self.k, scramble=True, seed=s.seed)
+        self.candidates = 2.0 * sob.random(s.n_candidates) - 1.0
+        self.history: list[dict[str, Any]] = []
+
+    # -- conversions -----------------------------------------------------------------------
+    def natural(self, coded: Sequence[float]) -> dict[str, float]:
+        return {f.name: float(f.to_natural(float(c))) for f, c in zip(self.factors, coded,
+                                                                      strict=True)}
+
+    def coded(self, point: Mapping[str, float]) -> tuple[float, ...]:
+        return tuple(float(f.to_coded(float(point[f.name]))) for f in self.factors)
+
+    def _proposal(self, coded: Sequence[float], purpose: str, batch: int) -> Proposal:
+        c = tuple(float(np.clip(v, -1.0, 1.0)) for v in coded)
+        return Proposal(self.natural(c), c, purpose, batch)
+
+    # -- data ------------------------------------------------------------------------------
+    def start_design(self) -> NDArray[np.float64]:
+        """The start's coded points: the centre twice, then a maximin LHS."""
+        n = self.settings.start_size(self.k)
+        lhs = latin_hypercube(self.factors, n_runs=max(n - 2, 2), seed=self.settings.seed).coded
+        pts = np.vstack([np.zeros((2, self.k)), lhs])
+        return pts[:n]
+
+    def tell(self, proposal: Proposal | Mapping[str, Any],
+             values: Mapping[str, float]) -> None:
+        """Record one run: its proposal (or ``{"coded"|"point", "purpose", "batch"}``) and
+        the observables it gave (every target's name)."""
+        if isinstance(proposal, Proposal):
+            coded, purpose, batch = proposal.coded, proposal.purpose, proposal.batch
+        else:
+            coded = tuple(proposal["coded"]) if "coded" in proposal else self.coded(
+                proposal["point"])
+            purpose, batch = str(proposal.get("purpose", "search")), int(proposal.get("batch", 0))
+        if purpose not in PURPOSES:
+            raise ValueError(f"purpose must be one of {PURPOSES}")
+        missing = [t.name for t in self.targets if t.name not in values]
+        if missing:
+            raise ValueError(f"the run lacks {missing[0]!r}")
+        vals = {t.name: float(values[t.name]) for t in self.targets}
+        if not all(math.isfinite(v) for v in vals.values()):
+            raise ValueError("observables must be finite numbers")
+        self.observations.append(Observation(tuple(float(c) for c in coded), vals, purpose,
+                                             batch))
+
+    def _arrays(self) -> tuple[NDArray[np.float64], dict[str, NDArray[np.float64]]]:
+        x = np.array([o.coded for o in self.observations], dtype=float).reshape(-1, self.k)
+        ys = {t.name: np.array([o.values[t.name] for o in self.observations]) for t in
+              self.targets}
+        return x, ys
+
+    def surrogates(self) -> dict[str, GPSurrogate]:
+        """One fitted GP per target (cached until the next ``tell``)."""
+        n = len(self.observations)
+        if self._fit_cache is not None and self._fit_cache[0] == n:
+            return self._fit_cache[1]
+        x, ys = self._arrays()
+        fitted = {t.name: GPSurrogate(self.k, seed=self.settings.seed).fit(x, ys[t.name])
+                  for t in self.targets}
+        self._fit_cache = (n, fitted)
+        return fitted
+
+    def posterior(self, coded: NDArray[np.float64]) -> dict[str, tuple[NDArray[np.float64],
+                                                                       NDArray[np.float64]]]:
+        return {name: gp.predict(coded) for name, gp in self.surrogates().items()}
+
+    def probability(self, coded: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Joint P(every mean response within its tolerance) at coded points (m, k)."""
+        post = self.posterior(coded)
+        p = np.ones(np.atleast_2d(coded).shape[0])
+        for t in self.targets:
+            p = p * within_probability(*post[t.name], t)
+        return p
+
+    # -- the recommended point and the stopping rule -----------------------------------------
+    def _pool(self) -> NDArray[np.float64]:
+        x, _ = self._arrays()
+        return np.vstack([self.candidates, x]) if len(x) else self.candidates
+
+    def recommend(self) -> tuple[NDArray[np.float64], str, float]:
+        """(coded point, rule, probability). Rule: the most probable setting; with a reference,
+        the setting nearest it (coded distance) among those within 0.05 of the largest
+        probability, or at least ``p_stop``."""
+        pool = self._pool()
+        p = self.probability(pool)
+        best = int(np.argmax(p))
+        ref = self.settings.reference
+        if ref is None or not all(f.name in ref for f in self.factors):
+            return pool[best], "most probable", float(p[best])
+        r = np.clip(np.array(self.coded(ref)), -1.0, 1.0)
+        ok = p >= min(float(p[best]) - 0.05, self.settings.p_stop)
+        idx = np.flatnonzero(ok)
+        i = int(idx[np.argmin(((pool[idx] - r) ** 2).sum(1))])
+        return pool[i], "nearest the reference among the most probable", float(p[i])
+
+    def _status_at(self, x: NDArray[np.float64]) -> tuple[float, dict[str, tuple[float, float]],
+                                                          bool]:
+        post = self.posterior(x[None, :])
+        p = 1.0
+        pred = {}
+        sd_ok = True
+        for t in self.targets:
+            mu, sd = post[t.name]
+            p *= float(within_probability(mu, sd, t)[0])
+            pred[t.name] = (float(mu[0]), float(sd[0]))
+            sd_ok = sd_ok and float(sd[0]) <= self.settings.sd_stop * t.tolerance
+        return p, pred, bool(p >= self.settings.p_stop and sd_ok)
+
+    # -- asking ----------------------------------------------------------------------------
+    def _confirmation_rounds(self) -> list[list[Observation]]:
+        rounds: dict[int, list[Observation]] = {}
+        for o in self.observations:
+            if o.purpose == "confirmation":
+                rounds.setdefault(o.batch, []).append(o)
+        return [rounds[b] for b in sorted(rounds)]
+
+    def _next_batch(self) -> int:
+        return 1 + max((o.batch for o in self.observations), default=-1)
+
+    def confirmation_of(self, runs: list[Observation]) -> ConfirmationResult:
+        per: dict[str, dict[str, float]] = {}
+        ok = True
+        for t in self.targets:
+            mean, sd, lo, hi = t_interval([o.values[t.name] for o in runs], self.settings.alpha)
+            covered = bool(lo <= t.value <= hi)
+            ok = ok and covered
+            per[t.name] = {"mean": mean, "sd": sd, "low": lo, "high": hi, "target": t.value,
+                           "tolerance": t.tolerance, "alpha": self.settings.alpha,
+                           "covered": covered}
+        return ConfirmationResult(self.natural(runs[0].coded), len(runs), runs[0].batch, per, ok)
+
+    @property
+    def n_simulations(self) -> int:
+        return len(self.observations)
+
+    def state(self) -> str:
+        """start, search, confirmation (a round under way), confirmed or not confirmed."""
+        s = self.settings
+        if sum(o.purpose == "start" for o in self.observations) < s.start_size(self.k):
+            return "start"
+        rounds = self._confirmation_rounds()
+        if rounds:
+            last = rounds[-1]
+            last_batch = last[0].batch
+            later = any(o.batch > last_batch for o in self.observations)
+            if not later:
+                if len(last) < s.confirmation_runs:
+                    return "confirmation"
+                if self.confirmation_of(last).confirmed:
+                    return "confirmed"
+        if self.n_simulations + s.confirmation_runs > s.max_simulations:
+            return "not confirmed"
+        return "search"
+
+    def ask(self) -> list[Proposal]:
+        """The next runs (empty when the calibration is finished)."""
+        s = self.settings
+        st = self.state()
+        if st == "start":
+            done = sum(o.purpose == "start" for o in self.observations)
+            return [self._proposal(c, "start", 0) for c in self.start_design()[done:]]
+        if st in ("confirmed", "not confirmed"):
+            return []
+        if st == "confirmation":
+            last = self._confirmation_rounds()[-1]
+            return [self._proposal(last[0].coded, "confirmation", last[0].batch)
+                    for _ in range(s.confirmation_runs - len(last))]
+        batch = self._next_batch()
+        x_rec, rule, _ = self.recommend()
+        p_rec, pred, stop = self._status_at(x_rec)
+        self.history.append(self._history_row(x_rec, p_rec, pred, stop))
+        room = s.max_simulations - self.n_simulations - s.confirmation_runs
+        if stop or room < 1:
+            return [self._proposal(x_rec, "confirmation", batch)
+                    for _ in range(s.confirmation_runs)]
+        return [self._proposal(c, "search", batch) for c in self._batch(min(s.batch_size, room))]
+
+    def _history_row(self, x: NDArray[np.float64], p: float,
+                     pred: dict[str, tuple[float, float]], stop: bool) -> dict[str, Any]:
+        row: dict[str, Any] = {"n_simulations": self.n_simulations, "probability": p,
+                               "stop": stop, "point": self.natural(x)}
+        for t in self.targets:
+            mu, sd = pred[t.name]
+            row[t.name] = {"distance": abs(mu - t.value), "sd": sd, "mean": mu}
+        return row
+
+    def _batch(self, n: int) -> list[NDArray[np.float64]]:
+        pool = self.candidates
+        p = self.probability(pool)
+        scales = np.full(self.k, 2.0)  # a length-scale past the box width counts as the width
+        for gp in self.surrogates().values():
+            scales = np.minimum(scales, gp.length_scales)
+        chosen: list[NDArray[np.float64]] = []
+        penalty = np.ones(len(pool))
+        for _ in range(n):
+            i = int(np.argmax(p * penalty))
+            chosen.append(pool[i])
+            d2 = (((pool - pool[i]) / scales) ** 2).sum(1)
+            penalty = penalty * (1.0 - np.exp(-0.5 * d2))
+        return chosen
+
+    # -- the answer ------------------------------------------------------------------------
+    def result(self) -> BayesResult:
+        s = self.settings
+        st = self.state()
+        status = st if st in ("confirmed", "not confirmed") else "running"
+        x_rec, rule, _ = self.recommend()
+        p_rec, pred, _ = self._status_at(x_rec)
+        pool = self._pool()
+        post = self.posterior(pool)
+        p = np.ones(len(pool))
+        in_set = np.ones(len(pool), dtype=bool)
+        z = float(stats.norm.ppf(1 - s.set_alpha / (2 * len(self.targets))))
+        for t in self.targets:
+            mu, sd = post[t.name]
+            p = p * within_probability(mu, sd, t)
+            in_set &= (mu + z * sd >= t.value - t.tolerance) & (mu - z * sd <= t.value
+                                                                 + t.tolerance)
+        rng = np.random.default_rng(s.seed)
+        sample_idx = rng.choice(len(pool), size=s.n_sample, p=p / p.sum()) if p.sum() > 0 \
+            else np.array([], dtype=int)
+        natural_pool = np.column_stack([f.to_natural(pool[:, j]) for j, f in
+                                        enumerate(self.factors)])
+        spread = {}
+        for j, f in enumerate(self.factors):
+            v = natural_pool[sample_idx, j]
+            members = natural_pool[in_set, j]
+            spread[f.name] = {
+                "mean": float(v.mean()) if v.size else math.nan,
+                "sd": float(v.std(ddof=1)) if v.size > 1 else math.nan,
+                "q05": float(np.quantile(v, 0.05)) if v.size else math.nan,
+                "q95": float(np.quantile(v, 0.95)) if v.size else math.nan,
+                "set_min": float(members.min()) if members.size else math.nan,
+                "set_max": float(members.max()) if members.size else math.nan}
+        gps = self.surrogates()
+        effects = []
+        ranges = {t.name: gps[t.name].main_effects(self.candidates[:256]) for t in self.targets}
+        for j, f in enumerate(self.factors):
+            rng_j = {t.name: float(ranges[t.name][j]) for t in self.targets}
+            ls = {t.name: float(gps[t.name].length_scales[j]) for t in self.targets}
+            no_effect = all(rng_j[t.name] < 0.25 * t.tolerance for t in self.targets)
+            effects.append({"name": f.name, "main_effect_range": rng_j, "length_scale": ls,
+                            "no_effect": no_effect})
+        return BayesResult(
+            status=status, factors=[f.to_dict() for f in self.factors],
+            targets=[t.__dict__.copy() for t in self.targets],
+            n_simulations=self.n_simulations,
+            recommended={"point": self.natural(x_rec), "coded": list(map(float, x_rec)),
+                         "rule": rule, "probability": p_rec,
+                         "predicted": {n: {"mean": m, "sd": d} for n, (m, d) in pred.items()}},
+            equivalent_set={"level": 1 - s.set_alpha, "box_fraction": float(
+                in_set[:len(self.candidates)].mean()), "n_sample": int(sample_idx.size),
+                "spread": spread, "members": int(in_set.sum())},
+            factor_effects=effects,
+            noise={n: gp.noise.to_dict() for n, gp in gps.items() if gp.noise is not None},
+            confirmations=[self.confirmation_of(r) for r in self._confirmation_rounds()
+                           if len(r) >= s.confirmation_runs],
+            history=list(self.history),
+            sample=[{f.name: float(natural_pool[i, j]) for j, f in enumerate(self.factors)}
+                    for i in sample_idx],
+        )
+
+
+Simulator = Callable[[Mapping[str, float], int], Mapping[str, float]]
+"""A simulator callback: (natural values by factor name, seed) -> observables by name."""
+
+
+def run_calibration(calibration: BayesCalibration, simulator: Simulator, seed: int = 0,
+                    on_batch: Callable[[list[Proposal], list[Mapping[str, float]]], None]
+                    | None = None) -> BayesResult:
+    """Drive ``calibration`` in-process: run each batch through ``simulator`` (run i gets seed
+    ``seed + i``) until it asks for nothing more; return its result."""
+    while True:
+        batch = calibration.ask()
+        if not batch:
+            return calibration.result()
+        outs = []
+        for prop in batch:
+            out = simulator(prop.point, seed + calibration.n_simulations)
+            calibration.tell(prop, out)
+            outs.append(out)
+        if on_batch is not None:
+            on_batch(batch, outs)

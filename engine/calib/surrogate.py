@@ -1,0 +1,192 @@
+"""A Gaussian-process surrogate of one noisy response over coded factors in [-1, 1]^k.
+
+The GP is scikit-learn's ``GaussianProcessRegressor`` (Rasmussen & Williams 2006, ch. 2 and 5):
+a constant times an anisotropic Matern 5/2 kernel (one length-scale per factor, "automatic
+relevance determination"), hyperparameters by maximum marginal likelihood. The response is
+standardised before fitting (mean 0, sd 1) and the predictions are returned in response units.
+
+The noise term comes from the data:
+
+- replicates (runs at the same coded point) give the pure-error variance on their pooled
+  degrees of freedom, as the response-surface ANOVA's pure error does;
+- when at least two replicate groups of 3+ runs exist, Bartlett's test (1937) asks whether their
+  variances differ. If they do (p < 0.05) the noise is heteroscedastic: each replicated point gets
+  its own variance (shrunk towards the pooled one by their degrees of freedom), the others the
+  pooled variance, passed to the GP as a per-point ``alpha``;
+- otherwise the noise is one variance, a ``WhiteKernel`` fitted by maximum likelihood together
+  with the kernel (replicates then inform it through the likelihood itself).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import stats
+
+HETEROSCEDASTIC_P = 0.05
+LENGTH_SCALE_BOUNDS = (0.05, 100.0)  # coded units; the box is 2 wide
+NOISE_BOUNDS = (1e-6, 1.0)  # variance of the standardised response
+
+
+@dataclass(frozen=True)
+class NoiseEstimate:
+    """What the data say about the run-to-run scatter (response units)."""
+
+    mode: str  # "homoscedastic" (WhiteKernel, ML) or "heteroscedastic" (per-point alpha)
+    sd: float  # the model's noise sd (ML, or pooled pure error when heteroscedastic)
+    pure_error_sd: float | None  # pooled sd of the replicate groups
+    pure_error_df: int
+    bartlett_p: float | None  # equal variances across replicate groups (None: not testable)
+    group_sd: list[float]  # sd of each replicate group (ddof 1)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+def replicate_groups(x: NDArray[np.float64], decimals: int = 9) -> list[NDArray[np.intp]]:
+    """Indices of the rows of ``x`` (n, k) that share a point, for every point run 2+ times."""
+    keys: dict[tuple[float, ...], list[int]] = {}
+    for i, row in enumerate(np.round(x, decimals)):
+        keys.setdefault(tuple(float(v) for v in row), []).append(i)
+    return [np.array(v) for v in keys.values() if len(v) >= 2]
+
+
+def pure_error(y: NDArray[np.float64],
+               groups: list[NDArray[np.intp]]) -> tuple[float | None, int, list[float]]:
+    """Pooled replicate variance, its degrees of freedom and each group's sd."""
+    ss = sum(float(((y[g] - y[g].mean()) ** 2).sum()) for g in groups)
+    df = sum(len(g) - 1 for g in groups)
+    sds = [float(y[g].std(ddof=1)) for g in groups]
+    return (ss / df if df > 0 else None), df, sds
+
+
+class GPSurrogate:
+    """One response's GP over coded factors. ``fit`` once, then ``predict`` anywhere in the box.
+
+    ``seed`` fixes the optimiser's restarts, so the same data give the same surrogate.
+    """
+
+    def __init__(self, k: int, seed: int = 0, n_restarts: int = 3) -> None:
+        self.k = int(k)
+        self.seed = int(seed)
+        self.n_restarts = int(n_restarts)
+        self._gp: Any = None
+        self._mean = 0.0
+        self._scale = 1.0
+        self.noise: NoiseEstimate | None = None
+
+    # -- fitting ---------------------------------------------------------------------------
+    def fit(self, x: ArrayLike, y: ArrayLike) -> GPSurrogate:
+        """``x`` (n, k) coded, ``y`` (n,) response units."""
+        from sklearn.gaussian_process import GaussianProcessRegressor
+        from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
+
+        X = np.atleast_2d(np.asarray(x, dtype=float))
+        Y = np.asarray(y, dtype=float).reshape(-1)
+        if X.shape != (Y.size, self.k):
+            raise ValueError(f"x must be ({Y.size}, {self.k}), got {X.shape}")
+        if Y.size < 2 or not np.all(np.isfinite(Y)):
+            raise ValueError("the surrogate needs at least 2 finite responses")
+        self._mean = float(Y.mean())
+        sd = float(Y.std())
+        self._scale = sd if sd > 1e-9 else 1.0
+        z = (Y - self._mean) / self._scale
+
+        groups = replicate_groups(X)
+        var_pe, df_pe, group_sd = pure_error(Y, groups)
+        testable = [g for g in groups if len(g) >= 3]
+        bartlett_p = None
+        if len(testable) >= 2 and all(float(Y[g].var()) > 0 for g in testable):
+            bartlett_p = float(stats.bartlett(*[Y[g] for g in testable]).pvalue)
+        hetero = bartlett_p is not None and bartlett_p < HETEROSCEDASTIC_P and var_pe is not None
+
+        base = ConstantKernel(1.0, (1e-3, 1e3)) * Matern(
+            length_scale=np.ones(self.k), length_scale_bounds=LENGTH_SCALE_BOUNDS, nu=2.5)
+        if hetero:
+            assert var_pe is not None
+            alpha = np.full(Y.size, var_pe)
+            for g in groups:  # each group's variance shrunk towards the pooled one
+                dfg = len(g) - 1
+                vg = float(Y[g].var(ddof=1))
+                alpha[g] = (dfg * vg + df_pe * var_pe) / (dfg + df_pe)
+            kernel = base
+            alpha_z = alpha / self._scale**2
+        else:
+            kernel = base + WhiteKernel(0.1, NOISE_BOUNDS)
+            alpha_z = 1e-10
+        gp = GaussianProcessRegressor(kernel=kernel, alpha=alpha_z, normalize_y=False,
+                                      n_restarts_optimizer=self.n_restarts,
+                                      random_state=self.seed)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # hyperparameters at a bound: reported, not fatal
+            gp.fit(X, z)
+        self._gp = gp
+        if hetero:
+            assert var_pe is not None
+            noise_sd = math.sqrt(var_pe)
+        else:
+            noise_sd = math.sqrt(float(gp.kernel_.k2.noise_level)) * self._scale
+        self.noise = NoiseEstimate(
+            mode="heteroscedastic" if hetero else "homoscedastic", sd=noise_sd,
+            pure_error_sd=None if var_pe is None else math.sqrt(var_pe), pure_error_df=df_pe,
+            bartlett_p=bartlett_p, group_sd=group_sd)
+        return self
+
+    # -- reading ---------------------------------------------------------------------------
+    def _signal_kernel(self) -> Any:
+        k = self._gp.kernel_
+        return k if self.noise is not None and self.noise.mode == "heteroscedastic" else k.k1
+
+    @property
+    def length_scales(self) -> NDArray[np.float64]:
+        """Fitted length-scale per factor (coded units)."""
+        return np.atleast_1d(np.asarray(self._signal_kernel().k2.length_scale, dtype=float))
+
+    @property
+    def signal_sd(self) -> float:
+        """Prior sd of the latent response (response units)."""
+        return math.sqrt(float(self._signal_kernel().k1.constant_value)) * self._scale
+
+    def predict(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Posterior mean and sd of the *latent* (noise-free) response at ``x`` (m, k) coded.
+
+        The WhiteKernel is part of the fitted kernel, so scikit-learn's predictive sd includes
+        it; its variance is taken out here to leave the sd of the mean response.
+        """
+        if self._gp is None:
+            raise RuntimeError("fit the surrogate first")
+        X = np.atleast_2d(np.asarray(x, dtype=float))
+        mu, sd = self._gp.predict(X, return_std=True)
+        var = np.asarray(sd, dtype=float) ** 2
+        if self.noise is not None and self.noise.mode == "homoscedastic":
+            var = var - float(self._gp.kernel_.k2.noise_level)
+        var = np.clip(var, 1e-12, None)
+        return (np.asarray(mu, dtype=float) * self._scale + self._mean,
+                np.sqrt(var) * self._scale)
+
+    def noise_sd_at(self, x: ArrayLike) -> NDArray[np.float64]:
+        """Run-to-run sd expected at ``x`` (m, k): the fitted noise (pooled when
+        heteroscedastic: new points have no replicates of their own)."""
+        X = np.atleast_2d(np.asarray(x, dtype=float))
+        assert self.noise is not None
+        return np.full(X.shape[0], self.noise.sd)
+
+    def main_effects(self, candidates: NDArray[np.float64],
+                     n_levels: int = 11) -> NDArray[np.float64]:
+        """Range (max - min, response units) of each factor's main effect on the posterior
+        mean: the mean prediction over ``candidates`` with that factor set to each level."""
+        levels = np.linspace(-1.0, 1.0, n_levels)
+        out = np.zeros(self.k)
+        for j in range(self.k):
+            means = []
+            for v in levels:
+                c = candidates.copy()
+                c[:, j] = v
+                means.append(float(self.predict(c)[0].mean()))
+            out[j] = max(means) - min(means)
+        return out
