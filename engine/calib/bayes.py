@@ -2,8 +2,9 @@
 
 The procedure (docs/calibration.md gives the reasoning):
 
-1. start: a maximin Latin hypercube (``engine.doe.designs.latin_hypercube``) of ``n_start - 1``
-   points plus the design centre run twice, so that the first fit already sees a replicate;
+1. start: the design centre run twice, so that the first fit already sees a replicate, and a
+   maximin Latin hypercube of ``n_start - 2`` points (``engine.doe.designs.latin_hypercube`` for
+   engine parameters; scipy's discrepancy-optimised one for other factors);
 2. search, in batches of ``batch_size`` (one run per worker): fit one GP per observable; the
    acquisition is the probability that the mean response lies within the tolerance of the target,
    ``p(x) = prod_j P(|f_j(x) - t_j| < tol_j)`` (the product: the observables' GPs are
@@ -12,7 +13,8 @@ The procedure (docs/calibration.md gives the reasoning):
    units of the length-scales, capped at the box width) so that one batch does not run the same
    setting twice;
 3. stop when the recommended point has ``p >= p_stop`` and every posterior sd there is at most
-   ``sd_stop`` times its tolerance, or when the budget leaves just enough runs to confirm;
+   ``sd_stop`` times its tolerance (after at least ``min_search_batches`` batches), or when the
+   budget leaves just enough runs to confirm;
 4. confirmation: ``confirmation_runs`` replicates at the recommended point; each observable's
    mean gets its Student-t interval; the calibration is confirmed when every interval covers
    its target. A failed confirmation returns to the search (its runs join the data) while the
@@ -24,8 +26,10 @@ a setting whose true mean lies within the tolerance belongs to it with probabili
 ``1 - set_alpha`` (pointwise, Bonferroni over observables); a sample of settings drawn with
 probability proportional to ``p(x)`` over the box (the posterior of the setting given that the
 test is matched, under a uniform prior), its spread per factor; one recommended point by a
-stated rule; and the factors whose main effect on the fitted surface is below a quarter of the
-tolerance, reported as having no effect.
+stated rule; and the factors reported as having no effect: those whose main effect (its range
+across the factor's levels, averaged over the others) stays below the tolerance in 90 % of the
+posterior's draws: moving such a factor across its whole range cannot, by itself, take the
+response out of the tolerance band.
 
 The object holds no simulator: :meth:`BayesCalibration.ask` returns the next settings to run
 and :meth:`BayesCalibration.tell` records what they gave. ``ask`` is a pure function of the
@@ -70,11 +74,15 @@ class Target:
 @dataclass(frozen=True)
 class BayesSettings:
     n_start: int | None = None  # default: k + 3 (the centre twice and an LHS of k + 2)
+    centre_runs: int = 2  # replicates of the centre in the start
     batch_size: int = 2
     max_simulations: int = 24  # every run counts, confirmations included
     confirmation_runs: int = 3
     p_stop: float = 0.9
     sd_stop: float = 0.5  # posterior sd at the point <= sd_stop * tolerance
+    # the start's noise rests on one replicate pair (1 df): a chance close pair makes the fit
+    # nearly noise-free and over-confident, so at least one search batch comes before a stop
+    min_search_batches: int = 1
     alpha: float = 0.05  # confirmation interval: 100 (1 - alpha) %
     set_alpha: float = 0.1  # credible set at 90 %
     n_candidates: int = 2048
@@ -165,11 +173,14 @@ class BayesResult:
         for name, s in es["spread"].items():
             lines.append(f"  {name:<28}{s['mean']:>10.4g}{s['sd']:>10.3g}{s['q05']:>10.4g}"
                          f"{s['q95']:>10.4g}{s['set_min']:>10.4g}{s['set_max']:>10.4g}")
-        lines.append("Factor effects (main-effect range on the surface; length-scale, coded):")
+        lines.append("Factor effects (main-effect range: posterior mean, 90 % upper; "
+                     "length-scale, coded):")
         for fe in self.factor_effects:
             flag = "  no effect" if fe["no_effect"] else ""
             ls = ", ".join(f"{v:.3g}" for v in fe["length_scale"].values())
-            rg = ", ".join(f"{v:.3g}" for v in fe["main_effect_range"].values())
+            rg = ", ".join(f"{v:.3g}/{u:.3g}" for v, u in zip(
+                fe["main_effect_range"].values(), fe["main_effect_range_q90"].values(),
+                strict=True))
             lines.append(f"  {fe['name']:<28} range {rg}; length-scale {ls}{flag}")
         for name, n in self.noise.items():
             pe = n.get("pure_error_sd")
@@ -244,8 +255,14 @@ class BayesCalibration:
     def start_design(self) -> NDArray[np.float64]:
         """The start's coded points: the centre twice, then a maximin LHS."""
         n = self.settings.start_size(self.k)
-        lhs = latin_hypercube(self.factors, n_runs=max(n - 2, 2), seed=self.settings.seed).coded
-        pts = np.vstack([np.zeros((2, self.k)), lhs])
+        nc = self.settings.centre_runs
+        if all(f.known for f in self.factors):
+            lhs = latin_hypercube(self.factors, n_runs=max(n - nc, 2), seed=self.settings.seed,
+                                  candidates=200).coded
+        else:  # engine.doe's designs make parameter sets, so they need engine names
+            lhs = 2.0 * qmc.LatinHypercube(self.k, optimization="random-cd",
+                                           seed=self.settings.seed).random(max(n - nc, 2)) - 1.0
+        pts = np.vstack([np.zeros((nc, self.k)), lhs])
         return pts[:n]
 
     def tell(self, proposal: Proposal | Mapping[str, Any],
@@ -297,6 +314,19 @@ class BayesCalibration:
         for t in self.targets:
             p = p * within_probability(*post[t.name], t)
         return p
+
+    def in_credible_set(self, coded: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Whether each coded point (m, k) is in the credible set: for every target, the
+        ``1 - set_alpha / m_targets`` posterior interval of the mean response reaches the
+        tolerance band. A point whose true mean responses all lie within their tolerances is
+        then in the set with probability at least ``1 - set_alpha`` (Bonferroni)."""
+        post = self.posterior(np.atleast_2d(coded))
+        z = float(stats.norm.ppf(1 - self.settings.set_alpha / (2 * len(self.targets))))
+        ok = np.ones(np.atleast_2d(coded).shape[0], dtype=bool)
+        for t in self.targets:
+            mu, sd = post[t.name]
+            ok &= (mu + z * sd >= t.value - t.tolerance) & (mu - z * sd <= t.value + t.tolerance)
+        return ok
 
     # -- the recommended point and the stopping rule -----------------------------------------
     def _pool(self) -> NDArray[np.float64]:
@@ -396,7 +426,8 @@ class BayesCalibration:
         p_rec, pred, stop = self._status_at(x_rec)
         self.history.append(self._history_row(x_rec, p_rec, pred, stop))
         room = s.max_simulations - self.n_simulations - s.confirmation_runs
-        if stop or room < 1:
+        searched = len({o.batch for o in self.observations if o.purpose == "search"})
+        if (stop and searched >= s.min_search_batches) or room < 1:
             return [self._proposal(x_rec, "confirmation", batch)
                     for _ in range(s.confirmation_runs)]
         return [self._proposal(c, "search", batch) for c in self._batch(min(s.batch_size, room))]
@@ -433,15 +464,8 @@ class BayesCalibration:
         x_rec, rule, _ = self.recommend()
         p_rec, pred, _ = self._status_at(x_rec)
         pool = self._pool()
-        post = self.posterior(pool)
-        p = np.ones(len(pool))
-        in_set = np.ones(len(pool), dtype=bool)
-        z = float(stats.norm.ppf(1 - s.set_alpha / (2 * len(self.targets))))
-        for t in self.targets:
-            mu, sd = post[t.name]
-            p = p * within_probability(mu, sd, t)
-            in_set &= (mu + z * sd >= t.value - t.tolerance) & (mu - z * sd <= t.value
-                                                                 + t.tolerance)
+        p = self.probability(pool)
+        in_set = self.in_credible_set(pool)
         rng = np.random.default_rng(s.seed)
         sample_idx = rng.choice(len(pool), size=s.n_sample, p=p / p.sum()) if p.sum() > 0 \
             else np.array([], dtype=int)
@@ -460,12 +484,14 @@ class BayesCalibration:
                 "set_max": float(members.max()) if members.size else math.nan}
         gps = self.surrogates()
         effects = []
-        ranges = {t.name: gps[t.name].main_effects(self.candidates[:256]) for t in self.targets}
+        ranges = {t.name: gps[t.name].main_effects(self.candidates[:24]) for t in self.targets}
         for j, f in enumerate(self.factors):
-            rng_j = {t.name: float(ranges[t.name][j]) for t in self.targets}
+            rng_j = {t.name: float(ranges[t.name][0][j]) for t in self.targets}
+            up_j = {t.name: float(ranges[t.name][1][j]) for t in self.targets}
             ls = {t.name: float(gps[t.name].length_scales[j]) for t in self.targets}
-            no_effect = all(rng_j[t.name] < 0.25 * t.tolerance for t in self.targets)
-            effects.append({"name": f.name, "main_effect_range": rng_j, "length_scale": ls,
+            no_effect = all(up_j[t.name] < t.tolerance for t in self.targets)
+            effects.append({"name": f.name, "main_effect_range": rng_j,
+                            "main_effect_range_q90": up_j, "length_scale": ls,
                             "no_effect": no_effect})
         return BayesResult(
             status=status, factors=[f.to_dict() for f in self.factors],

@@ -29,8 +29,20 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import stats
 
 HETEROSCEDASTIC_P = 0.05
-LENGTH_SCALE_BOUNDS = (0.05, 100.0)  # coded units; the box is 2 wide
+# Coded units; the box is 2 wide. A Matern 5/2 length-scale of 5 keeps a correlation of 0.87
+# across the whole box: the response is then nearly flat along that factor. The cap stops the
+# maximum-likelihood fit (a plug-in estimate, overconfident with ten-odd runs) from declaring a
+# factor flatter than that, which would shrink the posterior sd where no run has been.
+LENGTH_SCALE_BOUNDS = (0.05, 5.0)
 NOISE_BOUNDS = (1e-6, 1.0)  # variance of the standardised response
+
+
+def one_blas_thread() -> Any:
+    """The GP's matrices are tens of rows: BLAS threads only contend for the cores (a fit is
+    several times slower with them on a busy machine), so they run on one."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1)
 
 
 @dataclass(frozen=True)
@@ -122,7 +134,7 @@ class GPSurrogate:
         gp = GaussianProcessRegressor(kernel=kernel, alpha=alpha_z, normalize_y=False,
                                       n_restarts_optimizer=self.n_restarts,
                                       random_state=self.seed)
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), one_blas_thread():
             warnings.simplefilter("ignore")  # hyperparameters at a bound: reported, not fatal
             gp.fit(X, z)
         self._gp = gp
@@ -161,7 +173,8 @@ class GPSurrogate:
         if self._gp is None:
             raise RuntimeError("fit the surrogate first")
         X = np.atleast_2d(np.asarray(x, dtype=float))
-        mu, sd = self._gp.predict(X, return_std=True)
+        with one_blas_thread():
+            mu, sd = self._gp.predict(X, return_std=True)
         var = np.asarray(sd, dtype=float) ** 2
         if self.noise is not None and self.noise.mode == "homoscedastic":
             var = var - float(self._gp.kernel_.k2.noise_level)
@@ -176,17 +189,35 @@ class GPSurrogate:
         assert self.noise is not None
         return np.full(X.shape[0], self.noise.sd)
 
-    def main_effects(self, candidates: NDArray[np.float64],
-                     n_levels: int = 11) -> NDArray[np.float64]:
-        """Range (max - min, response units) of each factor's main effect on the posterior
-        mean: the mean prediction over ``candidates`` with that factor set to each level."""
+    def main_effects(self, candidates: NDArray[np.float64], n_levels: int = 9,
+                     n_draws: int = 64, quantile: float = 0.9
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Each factor's main effect: the range (max - min, response units) over its levels of
+        the mean response averaged over ``candidates`` (m, k) with that factor set to the level.
+
+        Returns (range on the posterior mean, ``quantile`` of the range over ``n_draws`` joint
+        posterior draws of the latent response); the second is what "no effect" is judged on,
+        so a factor is not declared inert merely because too few runs have explored it.
+        """
         levels = np.linspace(-1.0, 1.0, n_levels)
-        out = np.zeros(self.k)
+        m = candidates.shape[0]
+        mean_range = np.zeros(self.k)
+        upper = np.zeros(self.k)
+        rng = np.random.default_rng(self.seed)
         for j in range(self.k):
-            means = []
-            for v in levels:
-                c = candidates.copy()
-                c[:, j] = v
-                means.append(float(self.predict(c)[0].mean()))
-            out[j] = max(means) - min(means)
-        return out
+            grid = np.repeat(candidates[None, :, :], n_levels, axis=0)
+            grid[:, :, j] = levels[:, None]
+            flat = grid.reshape(-1, self.k)
+            with one_blas_thread():
+                mu, cov = self._gp.predict(flat, return_cov=True)
+            if self.noise is not None and self.noise.mode == "homoscedastic":
+                cov = cov - float(self._gp.kernel_.k2.noise_level) * np.eye(len(flat))
+            # average over the candidates first: the level means are linear in f
+            avg = np.kron(np.eye(n_levels), np.full((1, m), 1.0 / m))
+            mu_l = avg @ mu * self._scale + self._mean
+            cov_l = avg @ cov @ avg.T * self._scale**2
+            cov_l = 0.5 * (cov_l + cov_l.T) + 1e-10 * np.eye(n_levels)
+            draws = rng.multivariate_normal(mu_l, cov_l, size=n_draws, method="eigh")
+            mean_range[j] = float(mu_l.max() - mu_l.min())
+            upper[j] = float(np.quantile(draws.max(1) - draws.min(1), quantile))
+        return mean_range, upper
