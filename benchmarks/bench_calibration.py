@@ -1,0 +1,215 @@
+"""Calibration benchmark: the study's recipe (rsm) and the Bayesian method (bayes) side by side.
+
+    python benchmarks/bench_calibration.py                              # surrogate-bbd, 5 seeds
+    python benchmarks/bench_calibration.py --simulator quick --seeds 1 --methods bayes
+    python benchmarks/bench_calibration.py --json out.json              # the rows as JSON too
+
+Both methods run in-process on the same simulator and target, over ``--seeds`` procedure
+seeds (seed s: the simulator's run seeds start at ``1_000_000 * s``; rsm's stages and bayes's
+runs number their seeds from there, as the service does). Printed per method and seed:
+simulations used (confirmations included), the confirmation mean and its 95 % Student-t
+interval of the mean, whether that interval covers the target, wall time and, for the synthetic
+simulator, the true error (its noise-free mean at the returned point minus the target); then
+per method the median simulations and the success rate.
+
+Simulators (``--simulator``):
+
+- ``quick``: ``engine.api.run_stacking_angle`` on the quick preset, the study's measured
+  parameters for everything that is not a factor (about 5 s a run on one core);
+- ``surrogate-bbd``: a stated synthetic stand-in, the study's reduced Box-Behnken equation
+  ``40.25 + 2.28 A + 0.57 B + 0.44 C + 0.62 A^2 - 0.73 B^2`` (A, B, C: nut-nut static friction,
+  nut-nut rolling friction and nut-steel restitution coded on the study's Box-Behnken ranges
+  0.4-0.6, 0.3-0.5, 0.40-0.52; the equation is extended outside them as it stands) plus
+  Gaussian noise of sd 0.45 deg, the scatter of the study's five EDEM centre points (pure
+  error 0.76 on 4 df: sd 0.44). The other parameters have no effect in it.
+
+rsm is the study's recipe as ``service/workflow.py`` drives it, with the same defaults:
+Plackett-Burman 12 over the eight screening factors, the three largest significant effects
+(padded by |effect|), a 6-step steepest ascent centred on the design centre, a Box-Behnken of
+17 runs on the step nearest the target, the quadratic model reduced backwards (alpha 0.05),
+the optimum for the target nearest the design centre, 5 confirmation runs. bayes is
+``engine.calib`` with its defaults (docs/calibration.md) over the three factors the study
+found significant, on the ranges the study's screening and steepest ascent explored for them
+(static friction 0.4-0.9, rolling friction 0.3-0.8, nut-steel restitution 0.2-0.7), the
+tolerance the lab's own repeat sd (0.535 deg). A benchmark prints figures; it asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from engine.calib import (  # noqa: E402
+    BayesCalibration,
+    BayesSettings,
+    Target,
+    run_calibration,
+    t_interval,
+)
+from engine.doe.ascent import nearest_step, steepest_ascent  # noqa: E402
+from engine.doe.designs import box_behnken, plackett_burman  # noqa: E402
+from engine.doe.factors import Factor  # noqa: E402
+from engine.doe.model import fit_model  # noqa: E402
+from engine.doe.optimise import optimise_to_target  # noqa: E402
+from engine.doe.reduce import reduce_backward  # noqa: E402
+from engine.doe.screening import screening_analysis  # noqa: E402
+from engine.doe.study_data import (  # noqa: E402
+    STUDY_BBD_FACTORS,
+    STUDY_SCREENING_FACTORS,
+    STUDY_TARGET_ANGLE,
+    STUDY_TARGET_SD,
+)
+from engine.params import STUDY_MEASURED  # noqa: E402
+
+Simulator = Callable[[Mapping[str, float], int], float]
+SEED_STRIDE = 1000  # as service/workflow.py: stage i's runs use seeds seed + i*1000 + run - 1
+BAYES_FACTORS = [
+    Factor("nut-nut.static_friction", 0.4, 0.9),
+    Factor("nut-nut.rolling_friction", 0.3, 0.8),
+    Factor("nut-steel.restitution", 0.2, 0.7),
+]
+BBD_NOISE_SD = 0.45
+
+
+def surrogate_bbd_mean(parameters: Mapping[str, float]) -> float:
+    a, b, c = (f.to_coded(float(parameters[f.name])) for f in STUDY_BBD_FACTORS)
+    return 40.25 + 2.28 * a + 0.57 * b + 0.44 * c + 0.62 * a * a - 0.73 * b * b
+
+
+def surrogate_bbd(parameters: Mapping[str, float], seed: int) -> float:
+    mean = surrogate_bbd_mean(parameters)
+    return float(mean + np.random.default_rng(seed).normal(0.0, BBD_NOISE_SD))
+
+
+def quick(parameters: Mapping[str, float], seed: int) -> float:
+    from engine.api import run_stacking_angle
+
+    return float(run_stacking_angle({**STUDY_MEASURED, **parameters}, preset="quick",
+                                    seed=seed).angle_deg)
+
+
+SIMULATORS: dict[str, Simulator] = {"surrogate-bbd": surrogate_bbd, "quick": quick}
+
+
+class Counter:
+    def __init__(self, sim: Simulator) -> None:
+        self.sim, self.n = sim, 0
+
+    def __call__(self, parameters: Mapping[str, float], seed: int) -> float:
+        self.n += 1
+        return self.sim(parameters, seed)
+
+
+# -- the study's recipe, in-process --------------------------------------------------------
+def run_rsm(sim: Counter, target: float, seed: int, confirmations: int = 5) -> dict[str, Any]:
+    base = dict(STUDY_MEASURED)
+
+    def run_all(param_sets: list[dict[str, float]], stage: int) -> list[float]:
+        return [sim(p, seed + stage * SEED_STRIDE + i) for i, p in enumerate(param_sets)]
+
+    screening_names = {f.name for f in STUDY_SCREENING_FACTORS}
+    fixed = {k: v for k, v in base.items() if k not in screening_names}
+    pb = plackett_burman(STUDY_SCREENING_FACTORS, n_runs=12, seed=None, fixed=fixed)
+    y = run_all(pb.parameter_sets(), 0)
+    scr = screening_analysis(pb.with_response("angle", y), "angle", alpha=0.05)
+    by_effect = [scr.factor_names[j] for j in np.argsort(-np.abs(scr.effects))]
+    chosen = [n for n in by_effect if n in scr.significant][:3]
+    chosen += [n for n in by_effect if n not in chosen][: 3 - len(chosen)]
+    factors = [f for f in scr.factors or [] if f.name in chosen]
+
+    n_steps = 6
+    base_step = 2.0 / (n_steps - 1)
+    probe = steepest_ascent(factors, scr, base_step=base_step, n_steps=1)
+    half = (n_steps - 1) / 2.0
+    start = {f.name: f.center - probe.step[f.name] * half for f in factors}
+    plan = steepest_ascent(factors, scr, start=start, base_step=base_step, n_steps=n_steps,
+                           fixed=fixed)
+    y_path = run_all(plan.parameter_sets(), 1)
+    choice = nearest_step(plan, y_path, target)
+
+    held = {k: v for k, v in plan.fixed.items() if k not in {f.name for f in factors}}
+    bbd = box_behnken(choice.next_factors, center=5, seed=None, fixed=held)
+    y_bbd = run_all(bbd.parameter_sets(), 2)
+    full = fit_model(bbd.with_response("angle", y_bbd), "angle", "quadratic", alpha=0.05)
+    model = reduce_backward(full, alpha=0.05, hierarchy=True)
+    opt = optimise_to_target(model, target, n_samples=400)
+    point = {**held, **(opt.natural or {})}
+    angles = [sim(point, seed + 4 * SEED_STRIDE + i) for i in range(confirmations)]
+    return {"point": opt.natural, "angles": angles}
+
+
+def run_bayes(sim: Counter, target: float, seed: int) -> dict[str, Any]:
+    cal = BayesCalibration(BAYES_FACTORS, [Target("angle_deg", target, STUDY_TARGET_SD)],
+                           BayesSettings(seed=seed))
+
+    def observe(point: Mapping[str, float], run_seed: int) -> dict[str, float]:
+        return {"angle_deg": sim(point, run_seed)}
+
+    res = run_calibration(cal, observe, seed=seed)
+    conf = res.confirmations[-1] if res.confirmations else None
+    angles = [] if conf is None else [o.values["angle_deg"] for o in cal.observations
+                                      if o.purpose == "confirmation" and o.batch == conf.batch]
+    return {"point": res.recommended["point"], "angles": angles, "status": res.status,
+            "set_spread": res.equivalent_set["spread"]}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--simulator", choices=sorted(SIMULATORS), default="surrogate-bbd")
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--methods", default="rsm,bayes")
+    ap.add_argument("--target", type=float, default=STUDY_TARGET_ANGLE)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args(argv)
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    print(f"simulator {args.simulator}, target {args.target:g} deg, seeds 0..{args.seeds - 1}")
+    print(f"{'method':<7}{'seed':>5}{'sims':>6}{'conf mean':>11}{'95 % interval':>22}"
+          f"{'covers':>8}{'wall s':>9}{'true err':>10}  point")
+    rows = []
+    for method in methods:
+        for s in range(args.seeds):
+            sim = Counter(SIMULATORS[args.simulator])
+            t0 = time.perf_counter()
+            out = (run_rsm if method == "rsm" else run_bayes)(sim, args.target, 1_000_000 * s)
+            wall = time.perf_counter() - t0
+            mean, sd, lo, hi = t_interval(out["angles"]) if out["angles"] else (math.nan,) * 4
+            covers = bool(lo <= args.target <= hi)
+            truth = math.nan  # known for the synthetic stand-in: its noise-free mean there
+            if args.simulator == "surrogate-bbd" and out["point"]:
+                truth = surrogate_bbd_mean(out["point"]) - args.target
+            row = {"method": method, "seed": s, "simulations": sim.n, "mean": mean, "sd": sd,
+                   "low": lo, "high": hi, "covers": covers, "wall_s": wall,
+                   "true_error": truth, **out}
+            rows.append(row)
+            pt = ", ".join(f"{v:.3f}" for v in (out["point"] or {}).values())
+            print(f"{method:<7}{s:>5}{sim.n:>6}{mean:>11.3f}   [{lo:>7.3f}, {hi:>7.3f}]"
+                  f"{'yes' if covers else 'no':>8}{wall:>9.1f}{truth:>10.3f}  ({pt})", flush=True)
+    print()
+    for method in methods:
+        rs = [r for r in rows if r["method"] == method]
+        ok = sum(r["covers"] for r in rs)
+        print(f"{method}: median simulations {statistics.median(r['simulations'] for r in rs):g}"
+              f", confirmation interval covers the target in {ok}/{len(rs)}, median "
+              f"|mean - target| {statistics.median(abs(r['mean'] - args.target) for r in rs):.3f}"
+              f" deg, median interval width "
+              f"{statistics.median(r['high'] - r['low'] for r in rs):.3f} deg, "
+              f"total wall {sum(r['wall_s'] for r in rs):.1f} s")
+    if args.json is not None:
+        args.json.write_text(json.dumps(rows, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
