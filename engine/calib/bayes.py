@@ -463,7 +463,7 @@ class BayesCalibration:
         status = st if st in ("confirmed", "not confirmed") else "running"
         x_rec, rule, _ = self.recommend()
         p_rec, pred, _ = self._status_at(x_rec)
-        pool = self._pool()
+        pool = self.candidates  # uniform over the box: the prior of the sample and the set
         p = self.probability(pool)
         in_set = self.in_credible_set(pool)
         rng = np.random.default_rng(s.seed)
@@ -500,9 +500,9 @@ class BayesCalibration:
             recommended={"point": self.natural(x_rec), "coded": list(map(float, x_rec)),
                          "rule": rule, "probability": p_rec,
                          "predicted": {n: {"mean": m, "sd": d} for n, (m, d) in pred.items()}},
-            equivalent_set={"level": 1 - s.set_alpha, "box_fraction": float(
-                in_set[:len(self.candidates)].mean()), "n_sample": int(sample_idx.size),
-                "spread": spread, "members": int(in_set.sum())},
+            equivalent_set={"level": 1 - s.set_alpha, "box_fraction": float(in_set.mean()),
+                            "n_sample": int(sample_idx.size), "spread": spread,
+                            "members": int(in_set.sum())},
             factor_effects=effects,
             noise={n: gp.noise.to_dict() for n, gp in gps.items() if gp.noise is not None},
             confirmations=[self.confirmation_of(r) for r in self._confirmation_rounds()
