@@ -7,6 +7,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from service.bayes_schemas import BayesMethodSettings
 from service.schemas import JobStatusName, Preset
 
 DesignKind = Literal["plackett-burman", "box-behnken", "central-composite", "full-factorial",
@@ -208,6 +209,9 @@ class CalibrationCreate(BaseModel):
 
     name: str = Field("", max_length=200)
     target: float = Field(39.59, gt=0, lt=90, description="measured stacking angle, degrees")
+    method: Literal["rsm", "bayes"] = Field(
+        "rsm", description="rsm: the study's recipe; bayes: GP sequential design (bayes: {...})")
+    bayes: BayesMethodSettings | None = Field(None, description="method bayes; default settings")
     preset: Preset = "quick"
     parameter_set: str | None = Field("study-measured", description="non-factor values")
     fixed: dict[str, float] = Field(default_factory=dict)

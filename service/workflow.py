@@ -275,6 +275,10 @@ def step(session: Session, settings: Settings, cal: Calibration) -> bool:
     stage = cal.stage
     try:
         with session.begin_nested():  # a failed step writes nothing but the failure
+            if req.method == "bayes":  # its own state machine (service.bayes_workflow)
+                from service import bayes_workflow
+
+                return bayes_workflow.step(session, settings, cal, req)
             return _step(session, settings, cal, req, stage)
     except (DoeError, ParameterError, InvalidInput, Conflict) as exc:
         _fail(cal, f"{stage}: {exc}")

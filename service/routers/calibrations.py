@@ -9,7 +9,7 @@ from fastapi import APIRouter, Response, status
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from service import queue, workflow
+from service import bayes_workflow, queue, workflow
 from service.deps import DB, Auth, CurrentSettings, IdempotencyKey, Limit, ReadSession, Skip
 from service.models import Calibration, CalibrationDecision, Study
 from service.parameters import resolve
@@ -38,6 +38,8 @@ def calibration_public(session: Session, cal: Calibration) -> CalibrationPublic:
             studies[stage] = study.id
             rows = run_rows(session, study)
             progress[stage] = _counts(r.status for r in rows)
+    if cal.request.get("method") == "bayes":
+        studies, progress = bayes_workflow.progress_of(session, cal)
     conf = workflow.active_confirmation(session, cal)
     if conf is not None:
         bbd = workflow.active_study(session, cal, "box_behnken")
@@ -73,6 +75,9 @@ def _decision(d: CalibrationDecision, brief: bool = False) -> DecisionPublic:
 
 def _summary(session: Session, cal: Calibration) -> dict[str, Any]:
     out: dict[str, Any] = {}
+    d = workflow.active_decision(session, cal, "bayes")
+    if d is not None:
+        return bayes_workflow.summary_of(d.value)
     for stage in ("screening", "steepest_ascent", "box_behnken", "optimum", "confirmation"):
         d = workflow.active_decision(session, cal, stage)
         if d is None:
@@ -111,12 +116,16 @@ def create_calibration(body: CalibrationCreate, db: DB, settings: CurrentSetting
             response.status_code = status.HTTP_200_OK
             return calibration_public(session, earlier)
         resolve(session, body.parameter_set, body.fixed, field="fixed")
+        bayes = body.method == "bayes"
         cal = Calibration(request=body.model_dump(mode="json"), status="running",
-                          stage="screening", idempotency_key=idempotency_key,
-                          request_hash=body_hash)
+                          stage="bayes" if bayes else "screening",
+                          idempotency_key=idempotency_key, request_hash=body_hash)
         session.add(cal)
         session.flush()
-        workflow._screening_study(session, settings, cal, body)  # 422 here writes nothing
+        if bayes:
+            bayes_workflow.start(session, settings, cal, body)  # 422 here writes nothing
+        else:
+            workflow._screening_study(session, settings, cal, body)  # 422 here writes nothing
         return calibration_public(session, cal)
 
 
@@ -185,6 +194,14 @@ def get_calibration_report(calibration_id: int, session: ReadSession) -> Calibra
     cal = _get(session, calibration_id)
     sections: dict[str, dict[str, Any]] = {}
     texts: list[str] = []
+    if cal.request.get("method") == "bayes":
+        d = workflow.active_decision(session, cal, "bayes")
+        sections["bayes"] = {"decision": None if d is None else _decision(d).model_dump(
+            mode="json"), "studies": bayes_workflow.progress_of(session, cal)[0]}
+        text = "Bayesian calibration\n====================\n" + (
+            "running" if d is None else d.evidence.get("text", ""))
+        return CalibrationReport(calibration=calibration_public(session, cal),
+                                 sections=sections, text=text)
     titles = {"screening": "1. Plackett-Burman screening",
               "steepest_ascent": "2. Steepest ascent",
               "box_behnken": "3. Box-Behnken response surface",
