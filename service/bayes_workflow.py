@@ -11,6 +11,7 @@ state machine it is idempotent and runs inside the caller's transaction.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from sqlalchemy import select
@@ -25,7 +26,7 @@ from service.config import Settings
 from service.errors import InvalidInput
 from service.models import Calibration, CalibrationDecision, Study, now
 from service.studies import create_study, run_rows
-from service.study_schemas import CalibrationCreate, FactorIn, StudyCreate
+from service.study_schemas import CalibrationCreate, FactorIn, StudyCreate, StudyRunPublic
 from service.views import aggregate_status
 
 STAGE = "bayes"
@@ -52,8 +53,15 @@ def targets_of(req: CalibrationCreate) -> list[Target]:
 
 def new_calibration(session: Session, req: CalibrationCreate) -> BayesCalibration:
     bs = settings_of(req)
-    factors = _factors(bs)
     ref = reference_point(session, bs.reference) if bs.reference else None
+    return calibration_for(req, ref)
+
+
+def calibration_for(req: CalibrationCreate,
+                    ref: Mapping[str, float] | None = None) -> BayesCalibration:
+    """The ask/tell object of a request, nothing told (``ref``: the reference set's values)."""
+    bs = settings_of(req)
+    factors = _factors(bs)
     settings = BayesSettings(
         n_start=bs.n_start, batch_size=bs.batch_size, max_simulations=bs.max_simulations,
         confirmation_runs=bs.confirmation_runs, p_stop=bs.p_stop, sd_stop=bs.sd_stop,
@@ -78,20 +86,26 @@ def rebuild(session: Session, req: CalibrationCreate,
     calib = new_calibration(session, req)
     names = [t.name for t in calib.targets]
     for study in studies:
-        meta = study.design_info.get("bayes", {})
-        if meta.get("history") is not None:
-            calib.history.append(meta["history"])
-        per = {n: run_rows(session, study, response=n) for n in names}
-        for i, row in enumerate(per[names[0]]):
-            if row.status != "succeeded":
-                continue
-            values = {n: per[n][i].response for n in names}
-            if any(v is None for v in values.values()):
-                continue
-            calib.tell({"point": row.factors, "purpose": meta.get("purpose", "search"),
-                        "batch": int(meta.get("batch", 0))},
-                       {n: float(v) for n, v in values.items() if v is not None})
+        tell_study(calib, study.design_info,
+                   {n: run_rows(session, study, response=n) for n in names})
     return calib
+
+
+def tell_study(calib: BayesCalibration, design_info: Mapping[str, Any],
+               rows: Mapping[str, Sequence[StudyRunPublic]]) -> None:
+    """Tell ``calib`` one batch study's finished runs (``rows``: its run sheet per response
+    name, as ``GET /v1/studies/{id}/runs?response=...`` returns it)."""
+    meta = design_info.get("bayes", {})
+    if meta.get("history") is not None:
+        calib.history.append(meta["history"])
+    names = [t.name for t in calib.targets]
+    for i, row in enumerate(rows[names[0]]):
+        values = {n: rows[n][i].response for n in names}
+        if row.status != "succeeded" or any(v is None for v in values.values()):
+            continue
+        calib.tell({"point": row.factors, "purpose": meta.get("purpose", "search"),
+                    "batch": int(meta.get("batch", 0))},
+                   {n: float(v) for n, v in values.items() if v is not None})
 
 
 def _queue_batch(session: Session, settings: Settings, cal: Calibration,
@@ -198,3 +212,11 @@ def summary_of(value: dict[str, Any]) -> dict[str, Any]:
                                "verdict": "confirmed" if conf["confirmed"] else
                                "not confirmed"}
     return out
+
+
+def decision_text(value: dict[str, Any]) -> str:
+    """One line: the verdict, the recommended point and the runs used."""
+    rec = value.get("recommended", {})
+    pt = ", ".join(f"{k} = {x:.4g}" for k, x in (rec.get("point") or {}).items())
+    return (f"{value.get('status')} after {value.get('n_simulations')} runs; recommended "
+            f"{pt} ({rec.get('rule')}, P {rec.get('probability', float('nan')):.2f})")

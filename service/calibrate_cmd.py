@@ -20,6 +20,7 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
+from service.bayes_cmd import add_bayes_arguments, bayes_body, write_bayes_files
 from service.config import Settings
 
 
@@ -51,6 +52,7 @@ def add_calibrate_arguments(p: argparse.ArgumentParser) -> None:
                    help="embedded server: SQLite file (default <out>/demcal.sqlite)")
     p.add_argument("--lease-seconds", type=float, default=None)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_bayes_arguments(p)
 
 
 def calibration_body(args: argparse.Namespace) -> dict[str, Any]:
@@ -68,6 +70,7 @@ def calibration_body(args: argparse.Namespace) -> dict[str, Any]:
         "optimum": {"reference": args.reference},
         "confirmation": {"replicates": conf},
         "overrides": scene_overrides(args.scene) or None,
+        **bayes_body(args),
     }
 
 
@@ -177,6 +180,8 @@ def write_report(client: Any, calibration_id: int, out: Path, body: dict[str, An
         if c.jobs:
             _try_write(out / "confirmation_pile.png", lambda: client.job_png(c.jobs[0]))
     _plots(client, cal, out, args.target)
+    if cal.request.get("method") == "bayes":
+        files += write_bayes_files(client, calibration_id, out)
     print(f"wrote {len(list(out.iterdir()))} files to {out}", file=sys.stderr)
     return report.text + f"\n\nDatabase: {database}\nReport folder: {out}"
 

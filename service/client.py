@@ -356,6 +356,7 @@ class Client:
                 if progress and counts.get("total"):
                     if bar is None:
                         bar = tqdm(total=counts["total"], desc=cal.stage, unit="run")
+                    bar.total = counts["total"]  # a bayes calibration grows batch by batch
                     running = [j for j in self.list_jobs(status="running", limit=100).data
                                if j.progress is not None]
                     done = sum(counts.get(k, 0) for k in FINISHED)
@@ -373,6 +374,21 @@ class Client:
         finally:
             if bar is not None:
                 bar.close()
+
+    def bayes_calibration(self, calibration_id: int) -> Any:
+        """A ``method: bayes`` calibration's ask/tell object (``engine.calib``) rebuilt from its
+        stored runs: the same surrogate as the server's, for plots or further questions."""
+        from service import bayes_workflow as bw
+
+        cal = self.get_calibration(calibration_id)
+        req = ss.CalibrationCreate(**cal.request)
+        ref = bw.settings_of(req).reference
+        calib = bw.calibration_for(req, None if ref is None else
+                                   self.get_parameter_set(ref).values)
+        for sid in cal.studies.values():
+            rows = {t.name: self.study_runs(sid, response=t.name).data for t in calib.targets}
+            bw.tell_study(calib, self.get_study(sid).design_info, rows)
+        return calib
 
     # -- stateless analysis ----------------------------------------------------------------
     def analyse_table(self, body: ss.TableAnalysisRequest | Mapping[str, Any]

@@ -17,6 +17,8 @@ from fastapi.testclient import TestClient
 from engine.calib import BayesCalibration
 from service import queue, workflow
 from service.app import create_app
+from service.bayes_cmd import write_bayes_files
+from service.client import Client
 from service.config import Settings
 from tests.test_service_workflow import TOKEN, synthetic_angle
 
@@ -40,7 +42,7 @@ def drain(client: TestClient) -> list[dict]:
     return done
 
 
-def test_bayes_calibration_runs_end_to_end(env) -> None:  # type: ignore[no-untyped-def]
+def test_bayes_calibration_runs_end_to_end(env, tmp_path) -> None:  # type: ignore[no-untyped-def]
     client, settings = env
     db = client.app.state.db  # type: ignore[attr-defined]
     body = {"target": 39.0, "method": "bayes", "seed": 7,
@@ -88,6 +90,19 @@ def test_bayes_calibration_runs_end_to_end(env) -> None:  # type: ignore[no-unty
     report = client.get(f"/v1/calibrations/{cal['id']}/report").json()
     assert "Equivalent set" in report["text"] and "bayes" in report["sections"]
 
+    # the Python client rebuilds the same surrogate from the stored runs; the command's report
+    # files (result with its sample, run sheet, plots) come from it
+    api = Client("http://testserver", token="tok", transport=client._transport)
+    again = api.bayes_calibration(cal["id"])
+    assert again.result().recommended == calib.result().recommended
+    out = tmp_path / "report"
+    out.mkdir()
+    files = write_bayes_files(api, cal["id"], out)
+    assert {f.name for f in files} >= {"bayes_result.json", "bayes_runs.csv",
+                                       "bayes_slices.png", "bayes_equivalent_set.png",
+                                       "bayes_convergence.png"}
+    assert len((out / "bayes_runs.csv").read_text().splitlines()) == len(runs) + 1
+
 
 def test_bayes_requests_are_checked_before_anything_is_stored(env) -> None:  # type: ignore[no-untyped-def]
     client, _ = env
@@ -103,3 +118,21 @@ def test_bayes_requests_are_checked_before_anything_is_stored(env) -> None:  # t
         assert r.status_code == 422, (body, r.text)
     assert client.get("/v1/calibrations").json()["count"] == 0
     assert client.get("/v1/jobs").json()["count"] == 0
+
+
+def test_calibrate_command_flags_make_a_bayes_request() -> None:
+    import argparse
+
+    from service.calibrate_cmd import add_calibrate_arguments, calibration_body
+    from service.study_schemas import CalibrationCreate
+
+    p = argparse.ArgumentParser()
+    add_calibrate_arguments(p)
+    req = CalibrationCreate(**calibration_body(p.parse_args(
+        ["--method", "bayes", "--tolerance", "0.4", "--max-simulations", "18",
+         "--reference", "study-measured"])))
+    assert req.method == "bayes" and req.bayes is not None
+    assert (req.bayes.tolerance, req.bayes.max_simulations, req.bayes.reference) == (
+        0.4, 18, "study-measured")
+    plain = CalibrationCreate(**calibration_body(p.parse_args([])))
+    assert plain.method == "rsm" and plain.bayes is None  # the recipe's request is unchanged

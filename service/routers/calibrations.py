@@ -244,6 +244,8 @@ def _run_sheet(session: Session, study: Study) -> str:
 
 def decision_line(stage: str, v: dict[str, Any]) -> str:
     """One line saying what was decided at ``stage``."""
+    if stage == "bayes":
+        return bayes_workflow.decision_text(v)
     if stage == "screening":
         notes = "; ".join(v.get("notes") or [])
         return "carry on with " + ", ".join(v.get("factors", [])) + (f" ({notes})" if notes
