@@ -240,14 +240,15 @@ class BayesCalibration:
         self.history: list[dict[str, Any]] = []
 
     # -- conversions -----------------------------------------------------------------------
-    def natural(self, coded: Sequence[float]) -> dict[str, float]:
+    def natural(self, coded: Sequence[float] | NDArray[np.float64]) -> dict[str, float]:
         return {f.name: float(f.to_natural(float(c))) for f, c in zip(self.factors, coded,
                                                                       strict=True)}
 
     def coded(self, point: Mapping[str, float]) -> tuple[float, ...]:
         return tuple(float(f.to_coded(float(point[f.name]))) for f in self.factors)
 
-    def _proposal(self, coded: Sequence[float], purpose: str, batch: int) -> Proposal:
+    def _proposal(self, coded: Sequence[float] | NDArray[np.float64], purpose: str,
+                  batch: int) -> Proposal:
         c = tuple(float(np.clip(v, -1.0, 1.0)) for v in coded)
         return Proposal(self.natural(c), c, purpose, batch)
 

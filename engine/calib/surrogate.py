@@ -127,7 +127,7 @@ class GPSurrogate:
                 vg = float(Y[g].var(ddof=1))
                 alpha[g] = (dfg * vg + df_pe * var_pe) / (dfg + df_pe)
             kernel = base
-            alpha_z = alpha / self._scale**2
+            alpha_z: NDArray[np.float64] | float = alpha / self._scale**2
         else:
             kernel = base + WhiteKernel(0.1, NOISE_BOUNDS)
             alpha_z = 1e-10
