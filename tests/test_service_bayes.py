@@ -104,6 +104,39 @@ def test_bayes_calibration_runs_end_to_end(env, tmp_path) -> None:  # type: igno
     assert len((out / "bayes_runs.csv").read_text().splitlines()) == len(runs) + 1
 
 
+def test_bayes_calibrates_two_responses_of_the_same_runs_jointly(env) -> None:  # type: ignore[no-untyped-def]
+    client, settings = env
+    db = client.app.state.db  # type: ignore[attr-defined]
+    body = {"target": 39.0, "method": "bayes", "seed": 3,
+            "bayes": {"tolerance": 0.6, "extra_targets": [
+                {"response": "silhouette_deg", "target": 37.0, "tolerance": 0.6}]}}
+    cal = client.post("/v1/calibrations", json=body, headers=TOKEN).json()
+    told = set()
+    for _ in range(30):
+        while (job := queue.claim(db, "test", 30)) is not None:
+            p = job.payload["parameters"]
+            y = synthetic_angle(p, job.payload["seed"])
+            # a second observable of the same pile that weighs the factors differently
+            y2 = y - 2.0 - 3.0 * (p["nut-nut.rolling_friction"] - 0.55)
+            queue.complete(db, job, {"kind": "synthetic-test-response", "angle_deg": y,
+                                     "silhouette": {"mean_deg": y2}}, angle_deg=y)
+            told.add(job.id)
+        workflow.advance(db, settings, cal["id"])
+        cal = client.get(f"/v1/calibrations/{cal['id']}").json()
+        if cal["status"] != "running":
+            break
+    assert cal["status"] == "succeeded", cal.get("error")
+    (d,) = [d for d in client.get(f"/v1/calibrations/{cal['id']}/decisions").json()
+            if d["stage"] == "bayes"]
+    value = d["value"]
+    assert [t["name"] for t in value["targets"]] == ["angle_deg", "silhouette_deg"]
+    assert set(value["recommended"]["predicted"]) == {"angle_deg", "silhouette_deg"}
+    assert set(value["noise"]) == {"angle_deg", "silhouette_deg"}
+    assert value["n_simulations"] == len(told)
+    if value["confirmations"]:
+        assert set(value["confirmations"][-1]["per_target"]) == {"angle_deg", "silhouette_deg"}
+
+
 def test_bayes_requests_are_checked_before_anything_is_stored(env) -> None:  # type: ignore[no-untyped-def]
     client, _ = env
     bad = [{"method": "bayes", "bayes": {"factors": [
