@@ -425,7 +425,9 @@ class BayesCalibration:
         batch = self._next_batch()
         x_rec, rule, _ = self.recommend()
         p_rec, pred, stop = self._status_at(x_rec)
-        self.history.append(self._history_row(x_rec, p_rec, pred, stop))
+        row = self._history_row(x_rec, p_rec, pred, stop)
+        if not self.history or self.history[-1]["n_simulations"] != row["n_simulations"]:
+            self.history.append(row)  # asking again on the same runs adds no step
         room = s.max_simulations - self.n_simulations - s.confirmation_runs
         searched = len({o.batch for o in self.observations if o.purpose == "search"})
         if (stop and searched >= s.min_search_batches) or room < 1:
