@@ -150,9 +150,17 @@ def run_rsm(sim: Counter, target: float, seed: int, confirmations: int = 5) -> d
     return {"point": opt.natural, "angles": angles}
 
 
-def run_bayes(sim: Counter, target: float, seed: int) -> dict[str, Any]:
-    cal = BayesCalibration(BAYES_FACTORS, [Target("angle_deg", target, STUDY_TARGET_SD)],
-                           BayesSettings(seed=seed))
+# --bayes-factors screening: the study's eight screening factors (nut-steel restitution over
+# 0.2-0.7 as for three), screening folded into the search; a budget of 30 for the larger start
+SCREENING_FACTORS = [f if f.name != "nut-steel.restitution" else Factor(f.name, 0.2, 0.7)
+                     for f in STUDY_SCREENING_FACTORS]
+BAYES_SETUPS = {"three": (BAYES_FACTORS, 24), "screening": (SCREENING_FACTORS, 30)}
+
+
+def run_bayes(sim: Counter, target: float, seed: int, setup: str = "three") -> dict[str, Any]:
+    factors, budget = BAYES_SETUPS[setup]
+    cal = BayesCalibration(factors, [Target("angle_deg", target, STUDY_TARGET_SD)],
+                           BayesSettings(seed=seed, max_simulations=budget))
 
     def observe(point: Mapping[str, float], run_seed: int) -> dict[str, float]:
         return {"angle_deg": sim(point, run_seed)}
@@ -161,8 +169,10 @@ def run_bayes(sim: Counter, target: float, seed: int) -> dict[str, Any]:
     conf = res.confirmations[-1] if res.confirmations else None
     angles = [] if conf is None else [o.values["angle_deg"] for o in cal.observations
                                       if o.purpose == "confirmation" and o.batch == conf.batch]
-    return {"point": res.recommended["point"], "angles": angles, "status": res.status,
-            "set_spread": res.equivalent_set["spread"]}
+    return {"point": {f.name: res.recommended["point"][f.name] for f in BAYES_FACTORS},
+            "angles": angles, "status": res.status,
+            "set_spread": res.equivalent_set["spread"],
+            "no_effect": [f["name"] for f in res.factor_effects if f["no_effect"]]}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -172,6 +182,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--methods", default="rsm,bayes")
     ap.add_argument("--target", type=float, default=STUDY_TARGET_ANGLE)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--bayes-factors", choices=sorted(BAYES_SETUPS), default="three",
+                    help="bayes over the three significant factors, or all eight screening "
+                         "factors (screening folded in)")
     args = ap.parse_args(argv)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     print(f"simulator {args.simulator}, target {args.target:g} deg, seeds 0..{args.seeds - 1}")
@@ -182,7 +195,10 @@ def main(argv: list[str] | None = None) -> int:
         for s in range(args.seeds):
             sim = Counter(SIMULATORS[args.simulator])
             t0 = time.perf_counter()
-            out = (run_rsm if method == "rsm" else run_bayes)(sim, args.target, 1_000_000 * s)
+            if method == "rsm":
+                out = run_rsm(sim, args.target, 1_000_000 * s)
+            else:
+                out = run_bayes(sim, args.target, 1_000_000 * s, args.bayes_factors)
             wall = time.perf_counter() - t0
             mean, sd, lo, hi = t_interval(out["angles"]) if out["angles"] else (math.nan,) * 4
             covers = bool(lo <= args.target <= hi)
