@@ -20,9 +20,8 @@ from engine.params import (
     ParameterError,
     validate_parameters,
 )
-from engine.result import Progress, StackingResult
-
-PRESETS = ("paper", "quick")
+from engine.result import Progress, ReplicateSummary, StackingResult
+from engine.scenes.presets import PRESET_NAMES as PRESETS  # noqa: E402
 
 __all__ = [
     "ENGINE_VERSION",
@@ -33,6 +32,8 @@ __all__ = [
     "ParameterError",
     "validate_parameters",
     "run_stacking_angle",
+    "run_replicates",
+    "ReplicateSummary",
     "warm_up",
     "Progress",
     "StackingResult",
@@ -51,9 +52,10 @@ def run_stacking_angle(
     """Run the cylinder-lifting stacking-angle test and measure the pile.
 
     ``parameters``: public names (``engine.params``), SI units; missing names take the defaults.
-    ``preset``: "quick" or "paper". ``seed``: the factory's random seed (replicates differ by
-    seed only). ``out_dir``: when given, the result JSON, a side-view PNG, the final state
-    (.npz) and a VTP file are written there. ``model``: contact sub-model names
+    ``preset``: "paper" (the study's simulated protocol), "lab" or "quick" (docs/stacking.md).
+    ``seed``: the factory's random seed (replicates differ by seed only). ``out_dir``: when
+    given, the result JSON, a side-view PNG, the final state (.npz) and a VTP file are written
+    there. ``model``: contact sub-model names
     (``engine.dem.materials.MODEL_CHOICES``). ``overrides``: preset settings to change.
     Raises ``ParameterError`` (with ``.field``) for bad input before anything runs.
     """
@@ -67,6 +69,96 @@ def run_stacking_angle(
         out_dir=out_dir,
         model=model,
         overrides=overrides,
+    )
+
+
+#: Bounds of adaptive replication (``run_replicates``).
+TARGET_SE_RANGE_DEG = (0.05, 10.0)
+MAX_REPLICATES = 50
+
+
+def replicate_plan(replicates: int | None, target_se_deg: float | None,
+                   min_replicates: int | None, max_replicates: int | None) -> tuple[int, int]:
+    """The (min, max) number of seeds to run, validated (``ParameterError`` names the field).
+
+    A fixed ``replicates`` runs exactly that many; ``target_se_deg`` runs at least
+    ``min_replicates`` (default 3: the sd of two runs is too unsteady to stop on) and at most
+    ``max_replicates`` (default 10)."""
+    import math
+
+    def need_int(name: str, value: object, lo: int, hi: int) -> int:
+        if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+            raise ParameterError(name, f"{value!r} outside the allowed range [{lo}, {hi}]")
+        return value
+
+    if target_se_deg is None:
+        n = need_int("replicates", 1 if replicates is None else replicates, 1, MAX_REPLICATES)
+        return n, n
+    if replicates is not None:
+        raise ParameterError("replicates", "give replicates or target_se_deg, not both")
+    lo, hi = TARGET_SE_RANGE_DEG
+    if isinstance(target_se_deg, bool) or not isinstance(target_se_deg, int | float) or \
+            not math.isfinite(target_se_deg) or not lo <= target_se_deg <= hi:
+        raise ParameterError("target_se_deg",
+                             f"{target_se_deg!r} outside the allowed range [{lo}, {hi}] deg")
+    n_max = need_int("max_replicates", 10 if max_replicates is None else max_replicates,
+                     2, MAX_REPLICATES)
+    n_min = need_int("min_replicates", 3 if min_replicates is None else min_replicates, 2, n_max)
+    return n_min, n_max
+
+
+def run_replicates(
+    parameters: Mapping[str, float] | None = None,
+    preset: str = "quick",
+    seed: int = 0,
+    *,
+    replicates: int | None = None,
+    target_se_deg: float | None = None,
+    min_replicates: int | None = None,
+    max_replicates: int | None = None,
+    progress: Callable[[Progress], None] | None = None,
+    out_dir: str | Path | None = None,
+    model: Mapping[str, str] | None = None,
+    overrides: Mapping[str, object] | None = None,
+) -> ReplicateSummary:
+    """Run one setting with seeds ``seed, seed+1, ...``: ``replicates`` of them, or until the
+    standard error of the mean angle is at most ``target_se_deg`` (between ``min_replicates``
+    and ``max_replicates`` runs). Each run's files go to ``out_dir/seed-<seed>``.
+
+    A run whose angle cannot be measured (an empty or too small pile gives NaN) stops the
+    series with ``ValueError``: a mean over the others would hide it.
+    """
+    import math
+
+    import numpy as np
+
+    n_min, n_max = replicate_plan(replicates, target_se_deg, min_replicates, max_replicates)
+    runs: list[StackingResult] = []
+    reason = (f"{n_max} replicates run" if target_se_deg is None else
+              f"cap of {n_max} replicates reached before the target standard error")
+    while len(runs) < n_max:
+        s = seed + len(runs)
+        r = run_stacking_angle(parameters, preset=preset, seed=s, progress=progress,
+                               out_dir=None if out_dir is None else Path(out_dir) / f"seed-{s}",
+                               model=model, overrides=overrides)
+        if not math.isfinite(r.angle_deg):
+            raise ValueError(f"seed {s}: the pile's angle could not be measured "
+                             f"({r.n_in_pile} nuts in the pile)")
+        runs.append(r)
+        angles = np.array([x.angle_deg for x in runs])
+        if target_se_deg is not None and len(runs) >= n_min:
+            se = float(angles.std(ddof=1) / math.sqrt(len(runs)))
+            if se <= target_se_deg:
+                reason = f"standard error {se:.3g} deg <= target {target_se_deg:g} deg"
+                break
+    angles = np.array([x.angle_deg for x in runs])
+    sd = float(angles.std(ddof=1)) if len(runs) > 1 else math.nan
+    return ReplicateSummary(
+        angle_deg=float(angles.mean()), sd_deg=sd,
+        se_deg=sd / math.sqrt(len(runs)) if len(runs) > 1 else math.nan, n=len(runs),
+        angles_deg=[float(a) for a in angles], seeds=[x.seed for x in runs],
+        target_se_deg=target_se_deg, min_replicates=n_min, max_replicates=n_max,
+        stop_reason=reason, runs=runs,
     )
 
 

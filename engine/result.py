@@ -68,9 +68,32 @@ class StackingResult(BaseModel):
     wall_s: float
     sphere_steps_per_s: float
     preset: str
+    protocol: str = ""  # the test this run made (engine.scenes.presets.protocol_of)
     preset_settings: dict
     model_spec: dict
     parameters: dict[str, float]
     seed: int
     engine_version: str
     files: dict[str, str] = Field(default_factory=dict)
+
+
+class ReplicateSummary(BaseModel):
+    """Replicates of one setting (seeds seed, seed+1, ...): the mean angle and its uncertainty.
+
+    With ``target_se_deg`` set, seeds were added one at a time (after ``min_replicates``) until
+    the standard error of the mean, sd / sqrt(n), fell to the target or ``max_replicates`` ran
+    (``stop_reason`` says which). ``runs`` holds every replicate's full record.
+    """
+
+    kind: str = "stacking_angle_replicates"
+    angle_deg: float  # mean of the replicates' headline angles
+    sd_deg: float  # sample sd of the replicates (NaN for one run)
+    se_deg: float  # sd / sqrt(n)
+    n: int
+    angles_deg: list[float]
+    seeds: list[int]
+    target_se_deg: float | None = None
+    min_replicates: int
+    max_replicates: int
+    stop_reason: str
+    runs: list[StackingResult]

@@ -20,12 +20,13 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
+from engine.scenes.presets import PRESET_NAMES
 from service.config import Settings
 
 
 def add_calibrate_arguments(p: argparse.ArgumentParser) -> None:
     """Flags of ``demcal calibrate`` (every value lands in the report's settings.json)."""
-    p.add_argument("--preset", choices=("quick", "paper"), default="quick")
+    p.add_argument("--preset", choices=PRESET_NAMES, default="quick")
     p.add_argument("--target", type=float, default=39.59, help="measured angle, degrees")
     p.add_argument("--out", default=None, help="report folder (default demcal-report-<time>)")
     p.add_argument("--parameter-set", default="study-measured",

@@ -16,6 +16,7 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
 
+from engine.scenes.presets import PRESET_NAMES
 from service.config import Settings, get_settings
 
 
@@ -227,7 +228,7 @@ def register(subparsers: Any) -> None:
     _add_client_args(p)
     p.add_argument("--parameter-set", default="study-calibrated")
     p.add_argument("--set", action="append", metavar="NAME=VALUE", help="parameter, SI units")
-    p.add_argument("--preset", choices=("quick", "paper"), default="quick")
+    p.add_argument("--preset", choices=PRESET_NAMES, default="quick")
     p.add_argument("--replicates", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--force", action="store_true", help="run even if stored")

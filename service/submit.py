@@ -40,7 +40,7 @@ def check_overrides(preset: str, overrides: Mapping[str, Any] | None) -> dict[st
     """
     if not overrides:
         return None
-    from engine.scenes.stacking import resolve_settings
+    from engine.scenes.presets import resolve_settings
 
     try:
         resolve_settings(preset, overrides)

@@ -78,7 +78,7 @@ def test_scene_run_bad_field_exits_2(tmp_path, capsys):
                                         "nut-nut.static_friction"]),
         (["--set", "nut-nut.static_friction=3"], ["nut-nut.static_friction", "[0, 2]"]),
         (["--set", "nut.density"], ["--set", "NAME=VALUE"]),
-        (["--preset", "huge"], ["preset", "paper, quick"]),
+        (["--preset", "huge"], ["preset", "paper, lab, quick"]),
         (["--model", "rolling=sticky"], ["model.rolling", "type_a"]),
         (["--seed", "-1"], ["--seed", ">= 0"]),
         (["--setting", "n_particles=-5"], ["settings.n_particles", "[0, 5000]"]),
@@ -97,18 +97,19 @@ def test_simulate_bad_params_file(tmp_path, capsys):
     _one_error_line(capsys.readouterr().err, "nut-steel.restitution", "[0.01, 1]")
 
 
-def test_simulate_quick_writes_result_and_png(tmp_path, capsys):
+def test_simulate_writes_result_and_png(tmp_path, capsys):
     params = tmp_path / "p.json"
     params.write_text(json.dumps({"nut-nut.static_friction": 0.6}))
     out = tmp_path / "run"
-    code = main(["simulate", "--preset", "quick", "--params", str(params),
-                 "--set", "nut-nut.rolling_friction=0.3", "--seed", "3", "--out", str(out)])
+    code = main(["simulate", "--preset", "lab", "--params", str(params),
+                 "--set", "nut-nut.rolling_friction=0.3", "--seed", "3", "--out", str(out),
+                 "--setting", "cylinder_height_mm=120", "--setting", "plate_radius_mm=200"])
     assert code == 0
     captured = capsys.readouterr()
     assert "stacking angle (surface)" in captured.out
     assert "sphere-steps/s" in captured.err  # the progress line
     result = json.loads((out / "result.json").read_text())
-    assert result["preset"] == "quick" and result["seed"] == 3
+    assert result["preset"] == "lab" and result["seed"] == 3
     assert result["parameters"]["nut-nut.static_friction"] == 0.6
     assert result["parameters"]["nut-nut.rolling_friction"] == 0.3
     assert math.isfinite(result["angle_deg"]) and 15.0 < result["angle_deg"] < 65.0
@@ -117,6 +118,6 @@ def test_simulate_quick_writes_result_and_png(tmp_path, capsys):
     assert f"{result['silhouette']['mean_deg']:.2f}" in captured.out
     assert result["n_generated"] == (result["n_in_pile"] + result["n_loose"]
                                      + result["n_removed"] + result["n_on_tube"])
-    assert result["n_generated"] > 80  # the quick cylinder filled to the rim
+    assert result["n_generated"] > 80  # the 80 x 120 mm cylinder filled to the rim
     png = (out / "pile_side.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 1000

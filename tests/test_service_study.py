@@ -1,8 +1,8 @@
 """Real simulations through the whole service: uvicorn subprocess, the pool of 2 worker
 processes, a SQLite file in tmp_path, the engine's quick preset.
 
-To keep CI short the fast tests shrink the quick preset's cylinder through the engine's
-documented scene overrides (``run_stacking_angle(..., overrides=...)``: a 60 mm fill, about 45
+To keep CI short the fast tests shrink the quick preset's scene through the engine's documented
+scene overrides (``run_stacking_angle(..., overrides=...)``: a 60 mm tube filled flush, about 45
 nuts, 2-5 s a run); the whole ``demcal calibrate`` on that small scene (35 runs, ~90 s) and the
 runs on the quick preset as it is are marked ``slow``.
 """
@@ -20,7 +20,8 @@ import pytest
 from engine.doe import Design, fit_model
 from service.testing import REPO_ROOT, ServerProcess, WorkerProcess, process_env
 
-SMALL = {"cylinder_height_mm": 60.0, "plate_radius_mm": 150.0}
+SMALL = {"fill_protocol": "flush", "n_particles": 0, "cylinder_height_mm": 60.0,
+         "plate_radius_mm": 150.0}
 REAL = {"lease_seconds": 10, "heartbeat_seconds": 1, "poll_seconds": 0.2,
         "progress_seconds": 0.2}
 
@@ -120,7 +121,7 @@ def test_calibrate_command_end_to_end_small_scene(tmp_path: Path) -> None:
     out = tmp_path / "report"
     env = process_env(tmp_path / "unused.sqlite", lease_seconds=10, heartbeat_seconds=1)
     env.pop("DEMCAL_DB_PATH")
-    cmd = [sys.executable, "-m", "service.cli", "calibrate", "--preset", "quick", "--target",
+    cmd = [sys.executable, "-m", "service.cli", "calibrate", "--preset", "lab", "--target",
            "30", "--demo", "--scene", "cylinder_height_mm=60", "--scene",
            "plate_radius_mm=150", "--out", str(out), "--quiet"]
     t0 = time.monotonic()

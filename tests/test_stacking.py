@@ -1,4 +1,5 @@
-"""The quick-preset stacking-angle run: a cone forms, nuts are accounted for, runs repeat."""
+"""A lab-protocol stacking-angle run (80 x 120 mm tube filled flush): a cone forms, nuts are
+accounted for, runs repeat bit for bit."""
 
 from __future__ import annotations
 
@@ -10,11 +11,14 @@ import pytest
 from engine.api import run_stacking_angle
 from engine.params import ParameterError
 
+SHORT_TUBE = {"cylinder_height_mm": 120.0, "plate_radius_mm": 200.0, "final_settle_cap": 1.0,
+              "settle_cap": 1.0}
+
 
 @pytest.fixture(scope="module")
 def quick_pair():
-    first = run_stacking_angle(preset="quick", seed=3)
-    again = run_stacking_angle(preset="quick", seed=3)
+    first = run_stacking_angle(preset="lab", seed=3, overrides=SHORT_TUBE)
+    again = run_stacking_angle(preset="lab", seed=3, overrides=SHORT_TUBE)
     return first, again
 
 
@@ -59,7 +63,7 @@ def test_bad_input_is_refused_before_running():
     assert err.value.field == "nut-nut.friction"
     with pytest.raises(ParameterError) as err:
         run_stacking_angle(overrides={"time_step_fraction": 0.9})
-    assert err.value.field == "time_step_fraction"
+    assert err.value.field == "settings.time_step_fraction"
     with pytest.raises(ParameterError) as err:
         run_stacking_angle(preset="huge")
     assert err.value.field == "preset"

@@ -1,6 +1,6 @@
 """``demcal simulate`` and ``demcal scene run``: the engine's sub-commands.
 
-    demcal simulate [--preset paper|quick] [--set NAME=VALUE ...] [--params FILE.json]
+    demcal simulate [--preset paper|lab|quick] [--set NAME=VALUE ...] [--params FILE.json]
                     [--seed N] [--out DIR] [--model SLOT=VARIANT ...] [--setting NAME=VALUE ...]
     demcal scene run SCENE.json [--out FILE.json]
     demcal scene check SCENE.json
@@ -21,6 +21,7 @@ from typing import Any, TextIO
 
 from engine.params import ParameterError, file_error_reason, parse_assignment, validate_parameters
 from engine.result import Progress
+from engine.scenes.presets import PRESET_NAMES
 
 EXIT_BAD_INPUT = 2
 
@@ -32,9 +33,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Run the stacking-angle test with the study's calibrated parameters unless "
                     "changed, print the angle and write result.json and pile_side.png to --out.",
     )
-    p.add_argument("--preset", default="quick", metavar="paper|quick",
-                   help="paper: the study's 80 x 150 mm cylinder; quick: a smaller pile "
-                        "(default)")
+    p.add_argument("--preset", default="quick", metavar="|".join(PRESET_NAMES),
+                   help="paper: the study's simulated test (500 nuts overflow the 80 x 150 mm "
+                        "tube); lab: the tube filled flush; quick: 300 nuts (default)")
     p.add_argument("--set", dest="assignments", action="append", default=[],
                    metavar="NAME=VALUE",
                    help="a public parameter in SI units, e.g. nut-nut.static_friction=0.5 "
@@ -123,6 +124,16 @@ def _pairs(items: list[str], field: str) -> dict[str, str]:
     return out
 
 
+def _typed(text: str) -> int | float | str:
+    """A command-line setting value as the number it spells, else the text itself."""
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
 def _read_params(path: str) -> dict[str, Any]:
     p = Path(path)
     try:
@@ -143,7 +154,7 @@ def prepare_simulate(args: argparse.Namespace) -> dict[str, Any]:
     """Validate every input of ``simulate`` before anything runs; the keyword arguments of
     ``engine.api.run_stacking_angle``. Raises ParameterError."""
     from engine.dem.materials import ModelSpec
-    from engine.scenes.stacking import resolve_settings
+    from engine.scenes.presets import resolve_settings
 
     params: dict[str, Any] = {}
     if args.params:
@@ -163,7 +174,7 @@ def prepare_simulate(args: argparse.Namespace) -> dict[str, Any]:
         raise ParameterError("--seed", f"{args.seed!r}: allowed an integer >= 0")
     model = _pairs(args.model, "--model")
     ModelSpec.from_mapping(model)
-    overrides = _pairs(args.settings, "--setting")
+    overrides = {k: _typed(v) for k, v in _pairs(args.settings, "--setting").items()}
     resolve_settings(args.preset, overrides)
     out_dir = Path(args.out)
     try:  # fail now, not after minutes of simulation

@@ -17,7 +17,7 @@ import json
 import math
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -25,102 +25,16 @@ import numpy as np
 from engine import ENGINE_VERSION
 from engine.dem.factory import CylinderRegion, Factory
 from engine.dem.materials import Material, ModelSpec, PairProperties
-from engine.dem.simulation import Simulation, check_time_step_fraction, rayleigh_time_step
+from engine.dem.simulation import Simulation, rayleigh_time_step
 from engine.dem.templates import NUT_TEMPLATE, ClumpTemplate, template_from_spec
 from engine.params import ParameterError, validate_parameters
 from engine.result import Progress, StackingResult, StageRecord
-
-
-@dataclass
-class StackingSettings:
-    """The scene's geometry and protocol. Lengths in mm (user-facing), times in s."""
-
-    cylinder_diameter_mm: float = 80.0
-    cylinder_height_mm: float = 150.0
-    plate_radius_mm: float = 250.0
-    lift_speed: float = 0.05  # m/s
-    factory_rate: float = 200.0  # clumps per second
-    factory_interval: float = 0.05  # s between batches (rate * interval clumps each)
-    factory_speed: float = 0.5  # m/s downward
-    factory_gap_mm: float = 20.0  # region bottom above the rim
-    factory_depth_mm: float = 80.0  # region height
-    size_sd: float = 0.025  # relative sd of the size scale (nut width sd / width, study 1)
-    n_particles: int = 0  # 0: fill to the rim; > 0: generate exactly this many
-    max_particles: int = 600
-    fill_margin_mm: float = 4.0  # stop generating when the bed is this close to the rim
-    time_step_fraction: float = 0.2  # of the Rayleigh time step of the smallest sphere
-    settle_speed: float = 0.01  # m/s, rms speed below which the bed counts as at rest
-    landed_speed: float = 0.1  # m/s, rms speed that ends the fill once generation has stopped
-    fill_cap: float = 6.0  # s, time caps of the stages
-    settle_cap: float = 1.5
-    lift_clearance_mm: float = 3.0  # rim above the highest nut when the lift ends
-    final_settle_cap: float = 2.0
-    min_stage_time: float = 0.1  # s, a settle stage lasts at least this long
-    template: str = "nut"
-    # which measurement is the headline angle_deg: "silhouette" (default: the target 39.59 deg
-    # was measured on a side photo, and the silhouette is what that photo shows) or "surface"
-    angle_method: str = "silhouette"
-    n_sectors: int = 8
-    n_views: int = 8
-
-    def validate(self) -> StackingSettings:
-        def need(name: str, ok: bool, allowed: str) -> None:
-            if not ok:
-                raise ParameterError(f"settings.{name}",
-                                     f"value {getattr(self, name)!r} outside {allowed}")
-
-        need("cylinder_diameter_mm", 30 <= self.cylinder_diameter_mm <= 1000, "[30, 1000] mm")
-        need("cylinder_height_mm", 20 <= self.cylinder_height_mm <= 1000, "[20, 1000] mm")
-        need("plate_radius_mm", self.plate_radius_mm >= self.cylinder_diameter_mm,
-             "[cylinder diameter, inf) mm")
-        need("lift_speed", 0.001 <= self.lift_speed <= 1.0, "[0.001, 1] m/s")
-        need("factory_rate", 1 <= self.factory_rate <= 10000, "[1, 10000] 1/s")
-        need("factory_interval", 0.001 <= self.factory_interval <= 1.0, "[0.001, 1] s")
-        need("factory_speed", 0 <= self.factory_speed <= 10, "[0, 10] m/s")
-        need("size_sd", 0 <= self.size_sd <= 0.2, "[0, 0.2]")
-        need("n_particles", 0 <= self.n_particles <= 5000, "[0, 5000]")
-        need("max_particles", 1 <= self.max_particles <= 5000, "[1, 5000]")
-        need("settle_speed", 1e-5 <= self.settle_speed <= 1.0, "[1e-5, 1] m/s")
-        need("landed_speed", 1e-5 <= self.landed_speed <= 1.0, "[1e-5, 1] m/s")
-        need("angle_method", self.angle_method in ("silhouette", "surface"),
-             "{silhouette, surface}")
-        need("n_sectors", 8 <= self.n_sectors <= 72, "[8, 72]")
-        need("n_views", 4 <= self.n_views <= 72, "[4, 72]")
-        for cap in ("fill_cap", "settle_cap", "final_settle_cap"):
-            need(cap, 0.0 < getattr(self, cap) <= 60.0, "(0, 60] s")
-        check_time_step_fraction(self.time_step_fraction)
-        return self
-
-
-PRESETS: dict[str, dict[str, object]] = {
-    # the study's full setup: 80 x 150 mm cylinder filled to the rim (about 130 nuts fit
-    # without a heap above the rim at the packing this law gives, 0.41)
-    "paper": {},
-    # a smaller pile that still forms a cone: a 80 x 120 mm cylinder, about 105 nuts
-    "quick": {"cylinder_height_mm": 120.0, "plate_radius_mm": 200.0, "final_settle_cap": 1.0,
-              "settle_cap": 1.0},
-}
-
-
-def resolve_settings(preset: str, overrides: Mapping[str, object] | None) -> StackingSettings:
-    if preset not in PRESETS:
-        raise ParameterError("preset", f"unknown preset {preset!r}; allowed: "
-                             + ", ".join(PRESETS))
-    values: dict[str, object] = dict(PRESETS[preset])
-    known = {f.name: f.type for f in fields(StackingSettings)}
-    for key, value in (overrides or {}).items():
-        if key not in known:
-            raise ParameterError(f"settings.{key}", "unknown setting; known: " + ", ".join(known))
-        values[key] = value
-    defaults = StackingSettings()
-    typed: dict[str, object] = {}
-    for key, value in values.items():
-        kind = type(getattr(defaults, key))
-        try:
-            typed[key] = kind(value)  # type: ignore[call-arg]
-        except (TypeError, ValueError):
-            raise ParameterError(f"settings.{key}", f"expected a {kind.__name__}") from None
-    return StackingSettings(**typed).validate()  # type: ignore[arg-type]
+from engine.scenes.presets import (  # noqa: F401  (re-exported)
+    PRESETS,
+    StackingSettings,
+    protocol_of,
+    resolve_settings,
+)
 
 
 def materials_from_parameters(p: Mapping[str, float]):
@@ -260,6 +174,8 @@ def run_stacking(
     # ---- fill
     t0, s0, w0 = stage("fill", 0)
     per_batch = max(1, int(round(settings.factory_rate * settings.factory_interval)))
+    overflow = settings.fill_protocol == "overflow"
+    # overflow: exactly n_particles; flush: to the rim, at most n_particles (0: max_particles)
     target = settings.n_particles
     generated = 0
     generating = True
@@ -273,7 +189,7 @@ def run_stacking(
             want = per_batch
             limit = target if target > 0 else settings.max_particles
             want = min(want, limit - generated)
-            if target == 0:
+            if not overflow:
                 # fill to the rim: the bed level (median over azimuthal sectors of the highest
                 # nut resting inside the cylinder; a median ignores one nut bouncing high) plus
                 # the level the nuts still in the air will add at a 0.6 packing fraction
@@ -380,6 +296,7 @@ def run_stacking(
         wall_s=wall,
         sphere_steps_per_s=sim.sphere_steps / wall if wall > 0 else 0.0,
         preset=preset,
+        protocol=protocol_of(settings),
         preset_settings=asdict(settings),
         model_spec=spec.to_dict(),
         parameters=params,

@@ -1,0 +1,182 @@
+"""The stacking test's settings and its named presets: one source for the service, the CLI and
+the scene (pure Python, no numba, so the API process can validate without the kernels).
+
+Three presets, each a different test (docs/stacking.md says why each setting is what it is):
+
+``paper``
+    the study's *simulated* protocol (docs/study.md section 3): a factory plane above the tube
+    generates 500 nuts at 200/s over 2.5 s, 0.5 m/s downward; the tube (80 x 150 mm) holds about
+    135 of them and the rest overflow round it onto the plate, where they stay; settle, lift at
+    0.05 m/s, settle, measure. Every EDEM angle of the study was made this way.
+``lab``
+    the laboratory's protocol: the tube filled flush to its rim, then lifted.
+``quick``
+    a cheaper version of ``paper``'s protocol for demos and CI: the same tube and factory, 300
+    nuts generated (1.5 s at 200/s), so the tube still overflows and the pile keeps its foot.
+    Its offset from ``paper`` over the study's Box-Behnken points is in docs/stacking.md.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Literal, get_args
+
+from engine.params import ParameterError
+
+#: The preset names, in the order users see them (the single source; Literal for schemas).
+PresetName = Literal["paper", "lab", "quick"]
+PRESET_NAMES: tuple[str, ...] = get_args(PresetName)
+
+#: How the tube is filled: ``overflow`` generates ``n_particles`` at the factory rate and lets the
+#: surplus spill round the tube (the study's simulation); ``flush`` fills to the rim (the lab).
+FillProtocol = Literal["overflow", "flush"]
+FILL_PROTOCOLS: tuple[str, ...] = get_args(FillProtocol)
+
+AngleMethod = Literal["silhouette", "surface"]
+ANGLE_METHODS: tuple[str, ...] = get_args(AngleMethod)
+
+#: Allowed time-step fractions of the Rayleigh step (engine/dem checks the same range).
+TIME_STEP_FRACTION_RANGE = (0.005, 0.5)
+
+#: Largest template description accepted in settings (characters).
+MAX_TEMPLATE_CHARS = 20_000
+
+
+@dataclass
+class StackingSettings:
+    """The scene's geometry and protocol. Lengths in mm (user-facing), times in s."""
+
+    fill_protocol: str = "overflow"
+    cylinder_diameter_mm: float = 80.0
+    cylinder_height_mm: float = 150.0
+    plate_radius_mm: float = 250.0
+    lift_speed: float = 0.05  # m/s
+    factory_rate: float = 200.0  # clumps per second
+    factory_interval: float = 0.05  # s between batches (rate * interval clumps each)
+    factory_speed: float = 0.5  # m/s downward
+    factory_gap_mm: float = 20.0  # region bottom above the rim
+    factory_depth_mm: float = 80.0  # region height
+    size_sd: float = 0.025  # relative sd of the size scale (nut width sd / width, study 1)
+    n_particles: int = 500  # overflow: generate exactly this many; flush: a cap (0 = none)
+    max_particles: int = 600
+    fill_margin_mm: float = 4.0  # flush: stop generating when the bed is this close to the rim
+    time_step_fraction: float = 0.2  # of the Rayleigh time step of the smallest sphere
+    settle_speed: float = 0.01  # m/s, rms speed below which the bed counts as at rest
+    landed_speed: float = 0.1  # m/s, rms speed that ends the fill once generation has stopped
+    fill_cap: float = 6.0  # s, time caps of the stages
+    settle_cap: float = 1.5
+    lift_clearance_mm: float = 3.0  # rim above the highest nut when the lift ends
+    final_settle_cap: float = 2.0
+    min_stage_time: float = 0.1  # s, a settle stage lasts at least this long
+    template: str = "nut"
+    # which measurement is the headline angle_deg: "silhouette" (default: the target 39.59 deg
+    # was measured on a side photo, and the silhouette is what that photo shows) or "surface"
+    angle_method: str = "silhouette"
+    n_sectors: int = 8
+    n_views: int = 8
+
+    def validate(self) -> StackingSettings:
+        def need(name: str, ok: bool, allowed: str) -> None:
+            if not ok:
+                raise ParameterError(f"settings.{name}",
+                                     f"value {getattr(self, name)!r} outside {allowed}")
+
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ParameterError(f"settings.{f.name}", "must be a finite number")
+        need("fill_protocol", self.fill_protocol in FILL_PROTOCOLS,
+             "{" + ", ".join(FILL_PROTOCOLS) + "}")
+        need("cylinder_diameter_mm", 30 <= self.cylinder_diameter_mm <= 1000, "[30, 1000] mm")
+        need("cylinder_height_mm", 20 <= self.cylinder_height_mm <= 1000, "[20, 1000] mm")
+        need("plate_radius_mm", self.cylinder_diameter_mm <= self.plate_radius_mm <= 5000,
+             "[cylinder diameter, 5000] mm")
+        need("lift_speed", 0.001 <= self.lift_speed <= 1.0, "[0.001, 1] m/s")
+        need("factory_rate", 1 <= self.factory_rate <= 10000, "[1, 10000] 1/s")
+        need("factory_interval", 0.001 <= self.factory_interval <= 1.0, "[0.001, 1] s")
+        need("factory_speed", 0 <= self.factory_speed <= 10, "[0, 10] m/s")
+        need("factory_gap_mm", 0 <= self.factory_gap_mm <= 1000, "[0, 1000] mm")
+        need("factory_depth_mm", 1 <= self.factory_depth_mm <= 1000, "[1, 1000] mm")
+        need("size_sd", 0 <= self.size_sd <= 0.2, "[0, 0.2]")
+        need("n_particles", 0 <= self.n_particles <= 5000, "[0, 5000]")
+        need("max_particles", 1 <= self.max_particles <= 5000, "[1, 5000]")
+        if self.fill_protocol == "overflow":
+            need("n_particles", self.n_particles >= 1,
+                 "[1, 5000] (the overflow protocol generates exactly n_particles)")
+        need("fill_margin_mm", 0 <= self.fill_margin_mm <= 100, "[0, 100] mm")
+        need("settle_speed", 1e-5 <= self.settle_speed <= 1.0, "[1e-5, 1] m/s")
+        need("landed_speed", 1e-5 <= self.landed_speed <= 1.0, "[1e-5, 1] m/s")
+        need("lift_clearance_mm", 0 <= self.lift_clearance_mm <= 100, "[0, 100] mm")
+        need("min_stage_time", 0 <= self.min_stage_time <= 10, "[0, 10] s")
+        need("template", 1 <= len(self.template) <= MAX_TEMPLATE_CHARS,
+             f"1 to {MAX_TEMPLATE_CHARS} characters")
+        need("angle_method", self.angle_method in ANGLE_METHODS,
+             "{" + ", ".join(ANGLE_METHODS) + "}")
+        need("n_sectors", 8 <= self.n_sectors <= 72, "[8, 72]")
+        need("n_views", 4 <= self.n_views <= 72, "[4, 72]")
+        for cap in ("fill_cap", "settle_cap", "final_settle_cap"):
+            need(cap, 0.0 < getattr(self, cap) <= 60.0, "(0, 60] s")
+        lo, hi = TIME_STEP_FRACTION_RANGE
+        need("time_step_fraction", lo <= self.time_step_fraction <= hi,
+             f"[{lo}, {hi}] of the Rayleigh time step")
+        return self
+
+
+PRESETS: dict[str, dict[str, object]] = {
+    "paper": {},
+    "lab": {"fill_protocol": "flush", "n_particles": 0},
+    "quick": {"n_particles": 300},
+}
+assert tuple(PRESETS) == PRESET_NAMES
+
+
+def _coerce(key: str, value: object, kind: type) -> object:
+    """A setting's value as its declared type; bools, fractional ints and other types refused."""
+    if isinstance(value, bool):
+        expected = {int: "an integer", float: "a number", str: "a string"}[kind]
+        raise ParameterError(f"settings.{key}", f"expected {expected}, not a boolean")
+    if kind is int:
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        if not isinstance(value, int):
+            raise ParameterError(f"settings.{key}", "expected an integer")
+        return value
+    if kind is float:
+        if not isinstance(value, int | float):
+            raise ParameterError(f"settings.{key}", "expected a number")
+        return float(value)
+    if not isinstance(value, str):
+        raise ParameterError(f"settings.{key}", "expected a string")
+    return value
+
+
+def resolve_settings(preset: str, overrides: Mapping[str, object] | None) -> StackingSettings:
+    """The preset's settings with the overrides applied, validated (ParameterError names the
+    field and the allowed range)."""
+    if preset not in PRESETS:
+        raise ParameterError("preset", f"unknown preset {preset!r}; allowed: "
+                             + ", ".join(PRESETS))
+    values: dict[str, object] = dict(PRESETS[preset])
+    known = {f.name for f in fields(StackingSettings)}
+    for key, value in (overrides or {}).items():
+        if key not in known:
+            raise ParameterError(f"settings.{key}", "unknown setting; known: "
+                                 + ", ".join(sorted(known)))
+        values[key] = value
+    defaults = StackingSettings()
+    typed = {k: _coerce(k, v, type(getattr(defaults, k))) for k, v in values.items()}
+    return StackingSettings(**typed).validate()  # type: ignore[arg-type]
+
+
+def protocol_of(settings: StackingSettings) -> str:
+    """A one-line description of the test a setting makes, stored with every result."""
+    s = settings
+    if s.fill_protocol == "overflow":
+        fill = (f"{s.n_particles} generated at {s.factory_rate:g}/s, {s.factory_speed:g} m/s "
+                "down, overflow kept on the plate")
+    else:
+        fill = "filled flush to the rim"
+    return (f"{s.fill_protocol}: {s.cylinder_diameter_mm:g} x {s.cylinder_height_mm:g} mm tube, "
+            f"{fill}; lifted at {s.lift_speed:g} m/s; angle by {s.angle_method}")

@@ -1,0 +1,116 @@
+"""Presets say which test they are; settings are validated once, with the field named; adaptive
+replication stops at its target standard error or at its cap."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+import engine.api as api
+from engine.params import ParameterError
+from engine.scenes.presets import PRESET_NAMES, PRESETS, protocol_of, resolve_settings
+
+# a small overflowing scene: the 80 mm tube cut to 30 mm holds about 27 nuts and a heap of about
+# 10 above its rim; 90 are generated
+SMALL_OVERFLOW = {"cylinder_height_mm": 30.0, "n_particles": 90, "plate_radius_mm": 150.0}
+
+
+def test_presets_are_the_three_tests():
+    assert PRESET_NAMES == ("paper", "lab", "quick") == tuple(PRESETS)
+    paper, lab, quick = (resolve_settings(p, None) for p in PRESET_NAMES)
+    # paper: the study's simulated protocol, 500 generated at 200/s (2.5 s) at 0.5 m/s down
+    assert paper.fill_protocol == "overflow" and paper.n_particles == 500
+    assert paper.factory_rate == 200.0 and paper.factory_speed == 0.5
+    assert paper.n_particles / paper.factory_rate == pytest.approx(2.5)
+    assert (paper.cylinder_diameter_mm, paper.cylinder_height_mm) == (80.0, 150.0)
+    assert paper.lift_speed == 0.05
+    # lab: the same tube filled flush; quick: paper's protocol with fewer nuts
+    assert lab.fill_protocol == "flush" and lab.cylinder_height_mm == 150.0
+    assert quick.fill_protocol == "overflow" and 135 < quick.n_particles < paper.n_particles
+    assert "overflow kept" in protocol_of(paper) and "flush" in protocol_of(lab)
+
+
+@pytest.mark.parametrize("override, field, words", [
+    ({"factory_gap_mm": math.nan}, "settings.factory_gap_mm", "finite"),
+    ({"lift_clearance_mm": math.inf}, "settings.lift_clearance_mm", "finite"),
+    ({"fill_margin_mm": 1e308}, "settings.fill_margin_mm", "[0, 100]"),
+    ({"min_stage_time": -1.0}, "settings.min_stage_time", "[0, 10]"),
+    ({"n_particles": True}, "settings.n_particles", "integer"),
+    ({"n_particles": 1.5}, "settings.n_particles", "integer"),
+    ({"template": 5}, "settings.template", "string"),
+    ({"template": "x" * 30_000}, "settings.template", "characters"),
+    ({"fill_protocol": "poured"}, "settings.fill_protocol", "overflow"),
+    ({"n_particles": 0}, "settings.n_particles", "overflow protocol"),
+    ({"colour": "red"}, "settings.colour", "unknown setting"),
+])
+def test_bad_settings_are_refused_with_the_field_named(override, field, words):
+    with pytest.raises(ParameterError) as err:
+        resolve_settings("paper", override)
+    assert err.value.field == field and words in err.value.message
+
+
+@pytest.fixture(scope="module")
+def small_overflow():
+    return api.run_stacking_angle(preset="paper", seed=2, overrides=SMALL_OVERFLOW)
+
+
+def test_overflow_protocol_spills_round_the_tube_and_records_itself(small_overflow):
+    r = small_overflow
+    assert r.preset == "paper" and r.protocol.startswith("overflow: 80 x 30 mm tube, 90 generated")
+    assert r.preset_settings["fill_protocol"] == "overflow"
+    assert r.n_generated == 90  # exactly n_particles, whatever the tube holds
+    # the tube and its heap hold under half of them: the rest spill round it
+    assert r.n_spilled >= 20
+    assert r.n_generated == r.n_in_pile + r.n_loose + r.n_removed + r.n_on_tube
+    assert math.isfinite(r.angle_deg) and 15.0 < r.angle_deg < 65.0
+
+
+def test_lab_protocol_fills_flush_without_spilling():
+    r = api.run_stacking_angle(preset="lab", seed=2, overrides={"cylinder_height_mm": 40.0,
+                                                                 "plate_radius_mm": 150.0})
+    assert r.protocol.startswith("flush") and r.preset_settings["fill_protocol"] == "flush"
+    assert r.n_spilled <= 1  # filled to the rim, not over it
+    assert 25 <= r.n_generated <= 50  # about 135 x 40 / 150 = 36 nuts
+
+
+def test_replicates_stop_at_the_target_or_the_cap(small_overflow, monkeypatch):
+    angles = iter([40.0, 44.0, 41.0, 43.0, 42.0, 42.0, 42.0, 42.0])
+
+    def fake_run(parameters, preset, seed, progress, out_dir, model, overrides):
+        return small_overflow.model_copy(update={"angle_deg": next(angles), "seed": seed})
+
+    monkeypatch.setattr(api, "run_stacking_angle", fake_run)
+    # se after n runs: 2: 2.0, 3: 1.20, 4: 0.91 -> a target of 1.0 stops at 4 seeds
+    s = api.run_replicates(seed=7, target_se_deg=1.0, max_replicates=8)
+    assert s.n == 4 and s.seeds == [7, 8, 9, 10] and "<= target" in s.stop_reason
+    assert s.angle_deg == pytest.approx(42.0) and s.se_deg == pytest.approx(s.sd_deg / 2)
+    assert s.se_deg <= 1.0
+    angles = iter([40.0, 44.0, 40.0, 44.0])
+    s = api.run_replicates(seed=0, target_se_deg=0.1, max_replicates=4)
+    assert s.n == 4 and "cap of 4" in s.stop_reason and s.se_deg > 0.1
+    angles = iter([40.0, 44.0])
+    s = api.run_replicates(seed=0, replicates=2)
+    assert s.n == 2 and s.sd_deg == pytest.approx(math.sqrt(8.0))
+
+
+def test_a_run_without_a_measurable_angle_stops_the_series(small_overflow, monkeypatch):
+    monkeypatch.setattr(api, "run_stacking_angle", lambda *a, **k: small_overflow.model_copy(
+        update={"angle_deg": math.nan}))
+    with pytest.raises(ValueError, match="could not be measured"):
+        api.run_replicates(replicates=3)
+
+
+@pytest.mark.parametrize("kw, field", [
+    ({"target_se_deg": 0.0}, "target_se_deg"),
+    ({"target_se_deg": math.nan}, "target_se_deg"),
+    ({"target_se_deg": 1.0, "replicates": 3}, "replicates"),
+    ({"target_se_deg": 1.0, "max_replicates": 1}, "max_replicates"),
+    ({"target_se_deg": 1.0, "min_replicates": 20, "max_replicates": 10}, "min_replicates"),
+    ({"replicates": 0}, "replicates"),
+])
+def test_replicate_plan_refuses_bad_input(kw, field):
+    with pytest.raises(ParameterError) as err:
+        api.replicate_plan(kw.get("replicates"), kw.get("target_se_deg"),
+                           kw.get("min_replicates"), kw.get("max_replicates"))
+    assert err.value.field == field
