@@ -153,7 +153,14 @@ def run_replicates(
                 break
     angles = np.array([x.angle_deg for x in runs])
     sd = float(angles.std(ddof=1)) if len(runs) > 1 else math.nan
+    values = {
+        "angle_deg": [float(x.angle_deg) for x in runs],
+        "silhouette_deg": [float(x.silhouette.mean_deg) for x in runs],
+        "surface_deg": [float(x.surface.mean_deg) for x in runs],
+        "height_ratio_angle_deg": [float(x.height_ratio_angle_deg) for x in runs],
+    }
     return ReplicateSummary(
+        values_deg=values, means_deg={k: float(np.mean(v)) for k, v in values.items()},
         angle_deg=float(angles.mean()), sd_deg=sd,
         se_deg=sd / math.sqrt(len(runs)) if len(runs) > 1 else math.nan, n=len(runs),
         angles_deg=[float(a) for a in angles], seeds=[x.seed for x in runs],

@@ -92,6 +92,10 @@ class ReplicateSummary(BaseModel):
     n: int
     angles_deg: list[float]
     seeds: list[int]
+    # per replicate, each measurement ("angle_deg", "silhouette_deg", "surface_deg",
+    # "height_ratio_angle_deg"), and their means
+    values_deg: dict[str, list[float]]
+    means_deg: dict[str, float]
     target_se_deg: float | None = None
     min_replicates: int
     max_replicates: int

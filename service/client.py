@@ -150,11 +150,17 @@ class Client:
                           replicates: int = 1, seed: int = 0, force: bool = False,
                           model: Mapping[str, Any] | None = None,
                           overrides: Mapping[str, Any] | None = None,
-                          idempotency_key: str | None = None) -> s.SimulationPublic:
+                          idempotency_key: str | None = None,
+                          target_se_deg: float | None = None,
+                          max_replicates: int | None = None) -> s.SimulationPublic:
+        """Queue a simulation: ``replicates`` seeds, or (``target_se_deg``) one job that adds
+        seeds until the standard error of its mean angle is at most that many degrees."""
         body = {"parameter_set": parameter_set, "parameters": dict(parameters or {}),
                 "preset": preset, "replicates": replicates, "seed": seed, "force": force,
                 "model": dict(model) if model else None,
                 "overrides": dict(overrides) if overrides else None}
+        if target_se_deg is not None:
+            body.update(target_se_deg=target_se_deg, max_replicates=max_replicates)
         return self._post("/simulations", s.SimulationPublic, body, idempotency_key)
 
     def list_simulations(self, skip: int = 0, limit: int = 100) -> s.SimulationsPublic:

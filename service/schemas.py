@@ -151,14 +151,21 @@ class SimulationCreate(BaseModel):
     force: bool = Field(False, description="run even if an identical result is stored")
     model: dict[str, str] | None = Field(None, description="contact sub-model names")
     overrides: dict[str, Any] | None = Field(None, description="preset settings to change")
+    target_se_deg: float | None = Field(
+        None, ge=0.05, le=10.0, allow_inf_nan=False,
+        description="instead of a fixed count: one job adds seeds (at least 3) until the standard "
+                    "error of the mean angle is at most this (deg), or max_replicates ran")
+    max_replicates: int | None = Field(None, ge=2, le=50,
+                                       description="cap of target_se_deg (default 10)")
 
 
 class SimulationSummary(BaseModel):
     n_succeeded: int
     n_failed: int
-    angles_deg: list[float]
+    angles_deg: list[float]  # one per replicate (an adaptive job contributes all of its seeds)
     mean_angle_deg: float | None
     sd_angle_deg: float | None
+    se_angle_deg: float | None = None  # sd / sqrt(n)
 
 
 class SimulationPublic(_Out):

@@ -29,7 +29,7 @@ from service.errors import Conflict, InvalidInput
 from service.models import Job, Result, Study, StudyRun
 from service.parameters import resolve
 from service.study_schemas import FactorIn, StudyCreate, StudyPublic, StudyRunPublic
-from service.submit import resolve_model, submit_stacking
+from service.submit import replication_spec, resolve_model, submit_stacking
 from service.views import aggregate_status, fetch
 
 MAX_STUDY_RUNS = 2000
@@ -229,12 +229,18 @@ def add_runs(session: Session, settings: Settings, study: Study, runs: Sequence[
              seed: int, *, force: bool = False, model: Mapping[str, Any] | None = None,
              overrides: Mapping[str, Any] | None = None,
              confirmation_id: int | None = None) -> list[StudyRun]:
-    """Queue ``runs`` (run order; run i gets seed + i - 1) as jobs of ``study``."""
+    """Queue ``runs`` (run order; run i gets seed + i - 1) as jobs of ``study``; with the
+    study's ``target_se_deg`` each design run replicates itself (seeds s, s + 1, ...);
+    confirmation runs are replicates already and stay single."""
+    request = study.request or {}
+    replication = None if confirmation_id is not None else replication_spec(
+        request.get("target_se_deg"), request.get("max_replicates"))
+    stride = (replication["max_replicates"] or 10) if replication else 1
     out = []
     for i, run in enumerate(runs):
-        s = seed + i
+        s = seed + i * stride  # adaptive runs use seeds s .. s + stride - 1: never shared
         job = submit_stacking(session, settings, run.parameters, study.preset, s, force=force,
-                              model=model, overrides=overrides)
+                              model=model, overrides=overrides, replication=replication)
         row = StudyRun(study_id=study.id, confirmation_id=confirmation_id, run_order=i + 1,
                        std_order=run.std_order, coded=run.coded,
                        parameters=run.parameters, seed=s, job_id=job.id)
@@ -267,6 +273,9 @@ def response_value(result: Result | None, response: str = "angle_deg") -> float 
     if result is None:
         return None
     value: Any = result.payload
+    if isinstance(value, Mapping) and "means_deg" in value:  # an adaptive run: its means
+        mean = value["means_deg"].get(REPLICATE_KEYS[response])
+        return None if mean is None else float(mean)
     for key in RESPONSE_FIELDS[response]:
         value = value.get(key) if isinstance(value, Mapping) else None
     return None if value is None else float(value)
@@ -317,7 +326,40 @@ def design_with_response(session: Session, study: Study,
     rows = run_rows(session, study, response=response)
     y = responses_or_409(rows)
     design = Design.from_dict(study.design_info["design"])
-    return design.with_response("angle", y)
+    per_run = replicate_values(session, rows, response)
+    if not any(len(v) > 1 for v in per_run):
+        return design.with_response("angle", y)
+    # adaptive runs: every seed is an observation of its design point, so the fit is that of
+    # the means (weighted by their counts) and the replicate scatter is the pure error
+    counts = np.array([max(len(v), 1) for v in per_run])
+    values = np.concatenate([v if len(v) else [yi] for v, yi in zip(per_run, y, strict=True)])
+    d = design.to_dict()
+    info = dict(d.get("info") or {}, replicates_per_run=counts.tolist())
+    return Design(kind=design.kind, factors=design.factors,
+                  coded=np.repeat(design.coded, counts, axis=0),
+                  std_order=np.repeat(design.std_order, counts),
+                  run_order=np.repeat(design.run_order, counts), fixed=design.fixed,
+                  info=info, responses={"angle": values})
+
+
+REPLICATE_KEYS = {"angle_deg": "angle_deg", "silhouette_deg": "silhouette_deg",
+                  "height_ratio_angle_deg": "height_ratio_angle_deg"}
+
+
+def replicate_values(session: Session, rows: Sequence[StudyRunPublic],
+                     response: str = "angle_deg") -> list[list[float]]:
+    """Per run, the chosen response of each of its seeds when the run replicated itself
+    (``target_se_deg``); an empty list for a single-seed run."""
+    jobs = {j.id: j for j in session.scalars(select(Job).where(
+        Job.id.in_([r.job_id for r in rows])))}
+    ids = [j.result_id for j in jobs.values() if j.result_id is not None]
+    results = {r.id: r for r in session.scalars(select(Result).where(Result.id.in_(ids)))}
+    out: list[list[float]] = []
+    for r in rows:
+        res = results.get(jobs[r.job_id].result_id)
+        values = (res.payload.get("values_deg") or {}) if res is not None else {}
+        out.append([float(v) for v in values.get(REPLICATE_KEYS[response], [])])
+    return out
 
 
 def path_plan(study: Study) -> AscentPlan:

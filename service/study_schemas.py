@@ -61,6 +61,13 @@ class StudyCreate(BaseModel):
     force: bool = Field(False, description="re-run even if identical results are stored")
     model: dict[str, Any] | None = None
     overrides: dict[str, Any] | None = None
+    target_se_deg: float | None = Field(
+        None, ge=0.05, le=10.0, allow_inf_nan=False,
+        description="each run adds seeds (at least 3) until the standard error of its mean angle "
+                    "is at most this (deg) or max_replicates ran; the analysis fits the means and "
+                    "takes the replicate scatter as pure error")
+    max_replicates: int | None = Field(None, ge=2, le=50,
+                                       description="cap of target_se_deg (default 10)")
 
 
 class StudyRunPublic(BaseModel):
@@ -222,6 +229,12 @@ class CalibrationCreate(BaseModel):
     force: bool = False
     model: dict[str, Any] | None = None
     overrides: dict[str, Any] | None = None
+    target_se_deg: float | None = Field(
+        None, ge=0.05, le=10.0, allow_inf_nan=False,
+        description="every design run of every stage replicates itself until the standard error "
+                    "of its mean angle is at most this (deg); confirmations keep their count")
+    max_replicates: int | None = Field(None, ge=2, le=50,
+                                       description="cap of target_se_deg (default 10)")
 
 
 class DecisionPublic(BaseModel):

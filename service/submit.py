@@ -49,11 +49,27 @@ def check_overrides(preset: str, overrides: Mapping[str, Any] | None) -> dict[st
     return dict(overrides)
 
 
+def replication_spec(target_se_deg: float | None,
+                     max_replicates: int | None) -> dict[str, Any] | None:
+    """The adaptive-replication part of a job payload (None: one run), validated (422)."""
+    if target_se_deg is None:
+        return None
+    from engine.api import replicate_plan  # light: engine.api imports no kernels at load
+
+    try:
+        replicate_plan(None, target_se_deg, None, max_replicates)
+    except ParameterError as exc:
+        raise InvalidInput(exc.field, exc.message, loc=(exc.field,)) from None
+    return {"target_se_deg": float(target_se_deg), "max_replicates": max_replicates}
+
+
 def stacking_payload(parameters: Mapping[str, float], preset: str, seed: int,
                      model: Mapping[str, Any] | None = None,
-                     overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """Everything a stacking-angle job needs; its hash is the result-reuse key."""
-    return {
+                     overrides: Mapping[str, Any] | None = None,
+                     replication: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Everything a stacking-angle job needs; its hash is the result-reuse key. ``replication``
+    (adaptive seeds) is only present when asked for, so single-run keys stay as they were."""
+    payload = {
         "parameters": {k: float(v) for k, v in sorted(parameters.items())},
         "preset": preset,
         "seed": int(seed),
@@ -61,15 +77,19 @@ def stacking_payload(parameters: Mapping[str, float], preset: str, seed: int,
         "model": resolve_model(model),
         "overrides": check_overrides(preset, overrides),
     }
+    if replication:
+        payload["replication"] = dict(replication)
+    return payload
 
 
 def submit_stacking(session: Session, settings: Settings, parameters: Mapping[str, float],
                     preset: str, seed: int, *, force: bool = False,
                     model: Mapping[str, Any] | None = None,
                     overrides: Mapping[str, Any] | None = None,
-                    simulation_id: int | None = None, priority: int = 0) -> Job:
+                    simulation_id: int | None = None, priority: int = 0,
+                    replication: Mapping[str, Any] | None = None) -> Job:
     """Queue one stacking-angle run (or reuse its stored result) in the caller's transaction."""
-    payload = stacking_payload(parameters, preset, seed, model, overrides)
+    payload = stacking_payload(parameters, preset, seed, model, overrides, replication)
     return queue.submit(session, JobKind.stacking_angle, payload, force=force,
                         max_attempts=settings.max_attempts, simulation_id=simulation_id,
                         priority=priority)

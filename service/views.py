@@ -62,13 +62,20 @@ def results_of(session: Session, jobs: Sequence[Job]) -> dict[int, Result]:
 def simulation_public(session: Session, sim: Simulation) -> SimulationPublic:
     jobs = list(session.scalars(select(Job).where(Job.simulation_id == sim.id).order_by(Job.id)))
     results = results_of(session, jobs)
-    angles = [r.angle_deg for j in jobs if (r := results.get(j.id)) and r.angle_deg is not None]
+    angles: list[float] = []
+    for j in jobs:
+        r = results.get(j.id)
+        if r is None or r.angle_deg is None:
+            continue
+        # an adaptive job's result holds every seed's angle
+        angles.extend(r.payload.get("angles_deg") or [r.angle_deg])
+    sd = statistics.stdev(angles) if len(angles) > 1 else None
     summary = SimulationSummary(
         n_succeeded=sum(j.status == "succeeded" for j in jobs),
         n_failed=sum(j.status == "failed" for j in jobs),
         angles_deg=angles,
         mean_angle_deg=statistics.fmean(angles) if angles else None,
-        sd_angle_deg=statistics.stdev(angles) if len(angles) > 1 else None,
+        sd_angle_deg=sd, se_angle_deg=None if sd is None else sd / len(angles) ** 0.5,
     )
     return SimulationPublic(
         id=sim.id, parameter_set=sim.parameter_set, parameters=sim.parameters, preset=sim.preset,

@@ -112,6 +112,7 @@ def _stage_seed(req: CalibrationCreate, stage: str) -> int:
 def _common(req: CalibrationCreate, stage: str) -> dict[str, Any]:
     return {"parameter_set": req.parameter_set, "preset": req.preset, "force": req.force,
             "model": req.model, "overrides": req.overrides, "seed": _stage_seed(req, stage),
+            "target_se_deg": req.target_se_deg, "max_replicates": req.max_replicates,
             "name": f"{req.name or 'calibration'}: {stage}"}
 
 

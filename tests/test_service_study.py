@@ -188,3 +188,41 @@ def test_calibrate_command_quick_preset_demo(tmp_path: Path) -> None:
                           timeout=3000)
     assert proc.returncode in (0, 1), proc.stderr[-3000:]
     assert (out / "report.txt").exists() and (out / "settings.json").exists()
+
+
+def test_adaptive_replication_through_the_service(tmp_path: Path) -> None:
+    """target_se_deg: one job per design run adds seeds; the analysis fits the means with the
+    replicate scatter as pure error; a simulation's summary lists every seed."""
+    server = ServerProcess(tmp_path / "demcal.sqlite", workers=2, **REAL).start()
+    try:
+        with server.client() as c:
+            study = c.create_study({
+                "design": "table", "preset": "quick", "overrides": SMALL,
+                "target_se_deg": 10.0, "max_replicates": 3,
+                "factors": [{"name": "nut-nut.static_friction", "low": 0.3, "high": 0.8}],
+                "table": [{"nut-nut.static_friction": v} for v in (0.3, 0.8)]})
+            study = c.wait_study(study.id, progress=False, timeout=600)
+            assert study.status == "succeeded", server.log()[-3000:]
+            runs = c.study_runs(study.id).data
+            assert [r.seed for r in runs] == [0, 3]  # run i's seeds: i*3 .. i*3 + 2, unshared
+            for r in runs:
+                res = c.get_job(r.job_id)
+                assert res.status == "succeeded"
+            fit = c.study_analysis(study.id, model="linear").result
+            # 2 settings x 3 seeds: 6 observations, pure error on 2 x (3 - 1) = 4 df
+            pe = [row for row in fit["anova"] if row["source"] == "Pure Error"]
+            assert pe and pe[0]["df"] == 4, fit["anova"]
+            resid = [row for row in fit["anova"] if row["source"] == "Residual"][0]
+            assert resid["df"] == 4  # 6 observations - 2 coefficients
+
+            sim = c.create_simulation(parameters={"nut-nut.static_friction": 0.55},
+                                      overrides=SMALL, target_se_deg=10.0, max_replicates=3)
+            sim = c.wait_simulation(sim.id, progress=False, timeout=300)
+            assert len(sim.jobs) == 1 and len(sim.summary.angles_deg) == 3
+            mean = sum(sim.summary.angles_deg) / 3
+            assert sim.summary.mean_angle_deg == pytest.approx(mean)
+            assert sim.summary.se_angle_deg == pytest.approx(sim.summary.sd_angle_deg / 3**0.5)
+            with pytest.raises(Exception, match="replicates or target_se_deg"):
+                c.create_simulation(overrides=SMALL, replicates=2, target_se_deg=1.0)
+    finally:
+        server.stop()

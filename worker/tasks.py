@@ -1,6 +1,9 @@
 """What a worker runs for each job kind. The service never imports this module (no numba there).
 
-``stacking_angle`` calls :func:`engine.api.run_stacking_angle`; ``probe`` runs no physics at all:
+``stacking_angle`` calls :func:`engine.api.run_stacking_angle`, or
+:func:`engine.api.run_replicates` when the payload asks for adaptive replication
+(``replication``: ``target_se_deg``, ``max_replicates``): one job, seeds added until the standard
+error of the mean angle reaches the target; ``probe`` runs no physics at all:
 it waits ``duration_s`` while reporting progress, so the queue (claim, lease, heartbeat, retry,
 cancel) can be exercised and monitored end to end without a simulation.
 """
@@ -55,12 +58,23 @@ def run_stacking_angle(job: ClaimedJob, progress: ProgressCallback, files_root: 
         progress(report.model_dump() if hasattr(report, "model_dump") else dict(report))
 
     t0 = time.perf_counter()
+    replication = p.get("replication")
     try:
-        result = run_stacking_angle(
-            p["parameters"], preset=p["preset"], seed=int(p["seed"]), progress=on_progress,
-            out_dir=out_dir, model=p.get("model"), overrides=p.get("overrides"),
-        )
-    except ParameterError as exc:
+        if replication:
+            from engine.api import run_replicates
+
+            result = run_replicates(
+                p["parameters"], preset=p["preset"], seed=int(p["seed"]),
+                target_se_deg=replication.get("target_se_deg"),
+                max_replicates=replication.get("max_replicates"), progress=on_progress,
+                out_dir=out_dir, model=p.get("model"), overrides=p.get("overrides"),
+            )
+        else:
+            result = run_stacking_angle(
+                p["parameters"], preset=p["preset"], seed=int(p["seed"]), progress=on_progress,
+                out_dir=out_dir, model=p.get("model"), overrides=p.get("overrides"),
+            )
+    except (ParameterError, ValueError) as exc:  # bad input, or a pile that cannot be measured
         raise PermanentError(str(exc)) from exc
     wall = time.perf_counter() - t0
     return Outcome(payload=result.model_dump(mode="json"), angle_deg=float(result.angle_deg),

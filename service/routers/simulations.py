@@ -8,11 +8,11 @@ from sqlalchemy import func, select
 
 from service import queue
 from service.deps import DB, Auth, CurrentSettings, IdempotencyKey, Limit, ReadSession, Skip
-from service.errors import NotFound
+from service.errors import InvalidInput, NotFound
 from service.models import Job, Simulation
 from service.parameters import resolve
 from service.schemas import ResultsPublic, SimulationCreate, SimulationPublic, SimulationsPublic
-from service.submit import resolve_model, submit_stacking
+from service.submit import replication_spec, resolve_model, submit_stacking
 from service.views import earlier_request, fetch, result_public, results_of, simulation_public
 
 router = APIRouter(tags=["simulations"])
@@ -28,6 +28,12 @@ def create_simulation(body: SimulationCreate, db: DB, settings: CurrentSettings,
     one's simulation (200) instead of queueing again."""
     body_hash = queue.request_hash(body.model_dump(mode="json"))
     resolve_model(body.model)  # 422 before anything is written
+    if body.target_se_deg is not None and body.replicates != 1:
+        raise InvalidInput("replicates", "give replicates or target_se_deg, not both",
+                           loc=("replicates",))
+    if body.max_replicates is not None and body.target_se_deg is None:
+        raise InvalidInput("max_replicates", "only with target_se_deg", loc=("max_replicates",))
+    replication = replication_spec(body.target_se_deg, body.max_replicates)
     with db.write_session() as session:
         earlier = earlier_request(session, Simulation, idempotency_key, body_hash)
         if earlier is not None:  # a replay: the first answer again
@@ -42,7 +48,7 @@ def create_simulation(body: SimulationCreate, db: DB, settings: CurrentSettings,
         for i in range(body.replicates):
             submit_stacking(session, settings, values, body.preset, body.seed + i,
                             force=body.force, model=body.model, overrides=body.overrides,
-                            simulation_id=sim.id)
+                            simulation_id=sim.id, replication=replication)
         return simulation_public(session, sim)
 
 
