@@ -132,6 +132,9 @@ def _queue_batch(session: Session, settings: Settings, cal: Calibration,
 def start(session: Session, settings: Settings, cal: Calibration,
           req: CalibrationCreate) -> Study:
     """Queue the start design (a 422 here writes nothing)."""
+    if req.target_se_deg is not None:  # the GP takes single runs; it chooses its replicates
+        raise InvalidInput("target_se_deg", "method bayes replicates by its own choice (its "
+                           "start and confirmations); leave target_se_deg unset")
     calib = new_calibration(session, req)
     return _queue_batch(session, settings, cal, req, calib, calib.ask())
 

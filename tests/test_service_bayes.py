@@ -145,6 +145,7 @@ def test_bayes_requests_are_checked_before_anything_is_stored(env) -> None:  # t
            {"method": "bayes", "bayes": {"factors": [
                {"name": "nut-nut.static_friction", "low": 0.4, "high": 9.0}]}},
            {"method": "bayes", "bayes": {"tolerance": 0}},
+           {"method": "bayes", "target_se_deg": 0.2},
            {"method": "gradient"}]
     for body in bad:
         r = client.post("/v1/calibrations", json=body, headers=TOKEN)
