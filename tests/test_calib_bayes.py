@@ -41,9 +41,9 @@ def true_solutions() -> np.ndarray:
 def test_equivalent_set_covers_the_true_solutions_at_its_stated_probability():
     # The 90 % credible set is a pointwise statement: a true solution is in it with probability
     # 0.9, averaged over data sets. Eight procedure seeds (each a full calibration, new noise)
-    # give the average. Measured on 10 seeds: 0.98 mean, 0.88 worst; the threshold 0.85 is the
-    # stated 0.9 less twice the standard error of an 8-seed mean (seed-to-seed sd ~0.1) -- while
-    # a set drawn from the posterior mean alone (no sd) covers only ~0.65.
+    # give the average. Measured on 16 seeds: mean 0.97, seed-to-seed sd 0.06, worst 0.80. The
+    # threshold is the stated 0.9 less 2.5 standard errors of an 8-seed mean (0.06 / sqrt 8):
+    # 0.85. A set drawn from the posterior mean alone (no sd) covers only ~0.65.
     sols = true_solutions()
     coverage, fractions = [], []
     for seed in range(8):
