@@ -172,7 +172,8 @@ def run_bayes(sim: Counter, target: float, seed: int, setup: str = "three") -> d
     return {"point": {f.name: res.recommended["point"][f.name] for f in BAYES_FACTORS},
             "angles": angles, "status": res.status,
             "set_spread": res.equivalent_set["spread"],
-            "no_effect": [f["name"] for f in res.factor_effects if f["no_effect"]]}
+            "no_effect": [f["name"] for f in res.factor_effects if f["no_effect"]],
+            "warnings": res.warnings}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -212,6 +213,8 @@ def main(argv: list[str] | None = None) -> int:
             pt = ", ".join(f"{v:.3f}" for v in (out["point"] or {}).values())
             print(f"{method:<7}{s:>5}{sim.n:>6}{mean:>11.3f}   [{lo:>7.3f}, {hi:>7.3f}]"
                   f"{'yes' if covers else 'no':>8}{wall:>9.1f}{truth:>10.3f}  ({pt})", flush=True)
+            for w in out.get("warnings", []):
+                print(f"{'':12}warning: {w}")
     print()
     for method in methods:
         rs = [r for r in rows if r["method"] == method]

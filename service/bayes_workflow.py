@@ -206,7 +206,8 @@ def summary_of(value: dict[str, Any]) -> dict[str, Any]:
         "probability": value["recommended"]["probability"],
         "n_simulations": value.get("n_simulations"),
         "spread": value["equivalent_set"]["spread"],
-        "no_effect": [f["name"] for f in value.get("factor_effects", []) if f["no_effect"]]}
+        "no_effect": [f["name"] for f in value.get("factor_effects", []) if f["no_effect"]],
+        "warnings": value.get("warnings", [])}
     if conf is not None:
         main = conf["per_target"].get(MAIN_RESPONSE, {})
         out["confirmation"] = {"observed_mean": main.get("mean"), "observed_sd": main.get("sd"),

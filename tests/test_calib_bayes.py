@@ -144,3 +144,19 @@ def test_t_interval():
     mean, sd, lo, hi = t_interval([1.0, 2.0, 3.0])
     assert (mean, sd) == (2.0, 1.0)
     assert hi - mean == pytest.approx(4.302653 / np.sqrt(3), rel=1e-6)
+
+
+def test_a_confirmation_too_wide_to_show_a_match_is_flagged():
+    # a simulator whose scatter (sd 4) dwarfs the tolerance (0.5): the budget runs out, and a
+    # 3-run interval "covers" the target only by being wide; the result says so
+    def noisy(point, seed):
+        return {"y": 40.0 + 2.0 * (2 * point["a"] - 1) + np.random.default_rng(seed).normal(0, 4)}
+
+    cal = BayesCalibration(FACTORS[:1], [TARGET], BayesSettings(seed=0, max_simulations=12))
+    res = run_calibration(cal, noisy, seed=3)
+    assert res.n_simulations <= 12 and res.warnings
+    assert any("budget ran out" in w for w in res.warnings)
+    conf = res.confirmations[-1].per_target["y"]
+    if conf["covered"]:
+        assert any("twice the tolerance" in w for w in res.warnings)
+    assert "Warning:" in res.to_text()

@@ -143,6 +143,7 @@ class BayesResult:
     confirmations: list[ConfirmationResult]
     history: list[dict[str, Any]]
     sample: list[dict[str, float]] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def confirmed(self) -> bool:
@@ -193,6 +194,7 @@ class BayesResult:
                 lines.append(f"  {name}: mean {r['mean']:.3f}, sd {r['sd']:.3f}, "
                              f"{100 * (1 - r['alpha']):g} % interval [{r['low']:.3f}, "
                              f"{r['high']:.3f}] vs target {r['target']:g}")
+        lines += [f"Warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 
 
@@ -435,6 +437,26 @@ class BayesCalibration:
                     for _ in range(s.confirmation_runs)]
         return [self._proposal(c, "search", batch) for c in self._batch(min(s.batch_size, room))]
 
+    def _warnings(self, status: str, p_rec: float, in_set: NDArray[np.bool_],
+                  confirmations: list[ConfirmationResult]) -> list[str]:
+        """What the verdict alone would hide: a stop forced by the budget, an empty set, a
+        confirmation interval too wide to tell a match from a miss."""
+        out = []
+        if status != "running" and p_rec < self.settings.p_stop:
+            out.append(f"the budget ran out before the stopping rule was met (P {p_rec:.2f} "
+                       f"< {self.settings.p_stop:g} at the recommended point)")
+        if not in_set.any():
+            out.append("the credible set is empty: no setting in the box is predicted within "
+                       "tolerance of every target")
+        if confirmations:
+            for name, r in confirmations[-1].per_target.items():
+                half = 0.5 * (r["high"] - r["low"])
+                if r["covered"] and half > 2.0 * r["tolerance"]:
+                    out.append(f"{name}: the confirmation interval (half-width {half:.3g}) is "
+                               f"more than twice the tolerance ({r['tolerance']:g}); it covers "
+                               "the target without showing a match")
+        return out
+
     def _history_row(self, x: NDArray[np.float64], p: float,
                      pred: dict[str, tuple[float, float]], stop: bool) -> dict[str, Any]:
         row: dict[str, Any] = {"n_simulations": self.n_simulations, "probability": p,
@@ -496,7 +518,10 @@ class BayesCalibration:
             effects.append({"name": f.name, "main_effect_range": rng_j,
                             "main_effect_range_q90": up_j, "length_scale": ls,
                             "no_effect": no_effect})
+        confirmations = [self.confirmation_of(r) for r in self._confirmation_rounds()
+                         if len(r) >= s.confirmation_runs]
         return BayesResult(
+            warnings=self._warnings(status, p_rec, in_set, confirmations),
             status=status, factors=[f.to_dict() for f in self.factors],
             targets=[t.__dict__.copy() for t in self.targets],
             n_simulations=self.n_simulations,
@@ -508,8 +533,7 @@ class BayesCalibration:
                             "members": int(in_set.sum())},
             factor_effects=effects,
             noise={n: gp.noise.to_dict() for n, gp in gps.items() if gp.noise is not None},
-            confirmations=[self.confirmation_of(r) for r in self._confirmation_rounds()
-                           if len(r) >= s.confirmation_runs],
+            confirmations=confirmations,
             history=list(self.history),
             sample=[{f.name: float(natural_pool[i, j]) for j, f in enumerate(self.factors)}
                     for i in sample_idx],
