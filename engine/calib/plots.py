@@ -27,8 +27,9 @@ def _pair(cal: BayesCalibration, result: BayesResult) -> tuple[int, int]:
 
 def slices_figure(cal: BayesCalibration, result: BayesResult, target: str | None = None,
                   pair: tuple[int, int] | None = None, n: int = 60) -> Figure:
-    """Posterior mean and sd of one target's response over two factors (the others at the
-    recommended point), with the target's tolerance band and the runs made."""
+    """Posterior mean and sd of one target's response and the probability map (all targets)
+    over two factors, the others at the recommended point, with the target's tolerance band
+    and the runs made."""
     t = next(x for x in cal.targets if target in (None, x.name))
     if cal.k == 1:
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
@@ -48,11 +49,14 @@ def slices_figure(cal: BayesCalibration, result: BayesResult, target: str | None
     pts = np.tile(base, (n * n, 1))
     pts[:, i], pts[:, j] = gi.ravel(), gj.ravel()
     mu, sd = cal.surrogates()[t.name].predict(pts)
+    prob = cal.probability(pts)
     xi, xj = cal.factors[i].to_natural(gi), cal.factors[j].to_natural(gj)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.4))
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.4))
     for ax, z, title in ((axes[0], mu, f"posterior mean of {t.name}"),
-                         (axes[1], sd, f"posterior sd of {t.name}")):
-        cs = ax.contourf(xi, xj, z.reshape(n, n), levels=20, cmap="viridis")
+                         (axes[1], sd, f"posterior sd of {t.name}"),
+                         (axes[2], prob, "P(every target within tolerance)")):
+        levels = np.linspace(0, 1, 21) if z is prob else 20
+        cs = ax.contourf(xi, xj, z.reshape(n, n), levels=levels, cmap="viridis")
         fig.colorbar(cs, ax=ax)
         ax.contour(xi, xj, mu.reshape(n, n), levels=[t.value - t.tolerance, t.value,
                                                       t.value + t.tolerance],
@@ -60,7 +64,7 @@ def slices_figure(cal: BayesCalibration, result: BayesResult, target: str | None
         x, _ = cal._arrays()
         if len(x):
             ax.plot(cal.factors[i].to_natural(x[:, i]), cal.factors[j].to_natural(x[:, j]),
-                    "k.", ms=6, label="runs")
+                    "k.", ms=6, label="runs (projected)")
         rp = result.recommended["point"]
         ax.plot(rp[cal.factors[i].name], rp[cal.factors[j].name], "r*", ms=14,
                 label="recommended")
