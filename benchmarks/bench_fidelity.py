@@ -158,6 +158,8 @@ def main() -> None:
     ap.add_argument("--out", default="bench_fidelity_out")
     ap.add_argument("--remeasure", action="store_true",
                     help="measure the stored piles again instead of using stored angles")
+    ap.add_argument("--flank-from", default="axis", choices=("axis", "crest"),
+                    help="silhouette flank reference used by --remeasure")
     args = ap.parse_args()
 
     model = dict(kv.split("=", 1) for kv in args.model)
@@ -202,7 +204,7 @@ def main() -> None:
                   f"({row['n_in_pile']} in pile, {row['wall_s']:.0f} s)", flush=True)
     if args.remeasure:
         for row in rows:
-            new = remeasure(out / f"{row['label']}_s{row['seed']}")
+            new = remeasure(out / f"{row['label']}_s{row['seed']}", flank_from=args.flank_from)
             if new:
                 row.update(new)
     report(rows, n_runs, args.optimum)

@@ -433,3 +433,29 @@ def test_empty_pile_plot_does_not_fail(tmp_path):
     m = measure_pile(np.zeros((0, 3)), np.zeros(0), np.zeros(0, dtype=int))
     plot_side_view(tmp_path / "empty.png", np.zeros((0, 3)), np.zeros(0), m)
     assert (tmp_path / "empty.png").exists()
+
+
+def test_axis_referenced_flanks_ignore_a_spire_at_the_top():
+    """A nut column standing off-centre on a cone's top moves the crest-referenced window of one
+    flank outward; the axis-referenced flank keeps the cone's angle."""
+    rng = np.random.default_rng(4)
+    r = 0.004
+    # a 40 deg cone of spheres, base radius 0.12 m, axis at the origin
+    pts = []
+    for rho in np.arange(0.0, 0.12, 0.006):
+        for phi in np.linspace(0, 2 * np.pi, max(1, int(2 * np.pi * rho / 0.006)), endpoint=False):
+            z = (0.12 - rho) * np.tan(np.radians(40.0))
+            pts.append((rho * np.cos(phi), rho * np.sin(phi), max(z, r)))
+    cone = np.array(pts) + rng.normal(0, 0.0005, (len(pts), 3))
+    spire = np.array([[0.03, 0.0, cone[:, 2].max() + k * 2 * r] for k in range(1, 5)])
+    pos = np.vstack([cone, spire])
+    rad = np.full(len(pos), r)
+    plain = silhouette_angle(cone, rad[: len(cone)], n_views=8, flank_from="axis")
+    crest = silhouette_angle(pos, rad, n_views=8, flank_from="crest")
+    axis = silhouette_angle(pos, rad, n_views=8, flank_from="axis")
+    assert abs(plain.estimate.mean_deg - 40.0) < 1.5  # a rough cone reads a little low
+    assert abs(axis.estimate.mean_deg - plain.estimate.mean_deg) < 0.5
+    # the crest rule takes the spire for the top: on the views that see it beside the axis one
+    # flank's window starts at the spire, not at the cone's apex
+    assert max(abs(f.crest_u_m) for f in crest.flanks) > 0.02
+    assert all(f.crest_u_m == 0.0 for f in axis.flanks)

@@ -42,6 +42,13 @@ Methods (physics.md "Angle of repose"; study.md section 2 for how the lab measur
     sphere. Angle = atan|slope| per flank; mean and sample sd over all flanks of all views. The
     outline is the upper envelope over the pile's whole depth, as on a photo, so grain roughness
     biases it low too, somewhat less than the surface method (-0.3 deg at +-0.3 r).
+    ``flank_from="axis"`` starts every flank at the pile's axis instead of its crest (the window
+    is then 15-85 % of the axis-to-toe distance, as in the surface method) and fits it by
+    Theil-Sen (the median of pairwise slopes) rather than least squares. The stacking scene
+    uses it: its pile forms round the tube's axis, and a nut left standing on end near the top
+    (a "spire", which the type A rolling torque with the centre-of-mass lever can hold) would
+    otherwise become the crest of one flank and move that flank's whole window outward (seen:
+    one flank at 24 deg next to 30 deg on the other side of the same view).
 ``height_ratio_angle``
     atan(2H / D), H the pile height above the plate (top of the highest pile sphere), D twice the
     base radius: a sanity bound, exact for an ideal cone.
@@ -92,6 +99,8 @@ __all__ = [
 # A pile narrower than this many particle sizes (base radius / bin width) has no flanks to speak
 # of: 3 radial bins is the fewest the surface fit accepts inside the 15-85 % window.
 MIN_PILE_RADIUS_BINS = 3.0
+#: Where a silhouette flank starts: its crest (shoulder of the top) or the pile's axis.
+FLANK_REFERENCES = ("crest", "axis")
 # Fewest outline points a flank fit accepts.
 _MIN_FLANK_POINTS = 5
 
@@ -217,6 +226,19 @@ def _line_fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
         return float("nan"), float("nan")
     b = float(np.sum((x - xm) * (y - ym)) / sxx)
     return float(ym - b * xm), b
+
+
+def _robust_line_fit(x: np.ndarray, y: np.ndarray, max_points: int = 400) -> tuple[float, float]:
+    """Theil-Sen line (median of pairwise slopes): a protrusion covering under about a quarter
+    of the points does not tilt it, as a line drawn by eye along a flank ignores a nut standing
+    on end. At most ``max_points`` evenly spaced points enter (cost O(n^2))."""
+    from scipy.stats import theilslopes
+
+    if x.size > max_points:
+        keep = np.linspace(0, x.size - 1, max_points).round().astype(np.int64)
+        x, y = x[keep], y[keep]
+    slope, intercept = theilslopes(y, x)[:2]
+    return float(intercept), float(slope)
 
 
 def _bottom_layer(pos: np.ndarray, rad: np.ndarray, plate_z: float,
@@ -492,14 +514,18 @@ def silhouette_outline(sphere_pos, sphere_radius, azimuth_deg: float, axis_xy=(0
     return u, out
 
 
-def _fit_flanks(u: np.ndarray, h: np.ndarray, window: tuple[float, float], min_width: float):
+def _fit_flanks(u: np.ndarray, h: np.ndarray, window: tuple[float, float], min_width: float,
+                flank_from: str = "crest"):
     """Apex u and the (a, b, u_start, u_end, crest, toe) fits of the left and right flanks.
 
-    A flank runs from its crest to its toe: the crest is the outermost outline point on that
-    side within 10 % of the top height (the shoulder of a flat or rounded top; next to the
-    apex on a sharp cone), the toe the outermost covered u. If crest-to-toe is narrower than
-    ``min_width`` (a flat heap is all "top"), the flank is taken from the apex instead. A fit
-    that cannot be made is None.
+    A flank runs from its crest to its toe, the toe being the outermost covered u. With
+    ``flank_from="crest"`` the crest is the outermost outline point on that side within 10 % of
+    the top height (the shoulder of a flat or rounded top; next to the apex on a sharp cone);
+    if crest-to-toe is narrower than ``min_width`` (a flat heap is all "top"), the flank is taken
+    from the apex instead. With ``flank_from="axis"`` every flank starts at the pile's axis
+    (u = 0, where the tube stood), so a nut standing on end near the top (a spire) cannot move
+    the window, and the line is a Theil-Sen fit, so a protrusion inside the window does not tilt
+    it either. A fit that cannot be made is None.
     """
     covered = np.isfinite(h)
     if covered.sum() < 2 * _MIN_FLANK_POINTS:
@@ -511,7 +537,10 @@ def _fit_flanks(u: np.ndarray, h: np.ndarray, window: tuple[float, float], min_w
     shoulders = (float(u[near_top].min()), float(u[near_top].max()))
     fits: list[tuple[float, float, float, float, float, float] | None] = []
     for toe, shoulder in zip((float(u_cov.min()), float(u_cov.max())), shoulders, strict=True):
-        crest = shoulder if abs(toe - shoulder) >= min_width else apex
+        if flank_from == "axis":
+            crest = 0.0
+        else:
+            crest = shoulder if abs(toe - shoulder) >= min_width else apex
         extent = abs(toe - crest)
         if extent < min_width:
             fits.append(None)
@@ -523,7 +552,10 @@ def _fit_flanks(u: np.ndarray, h: np.ndarray, window: tuple[float, float], min_w
         if use.sum() < _MIN_FLANK_POINTS:
             fits.append(None)
             continue
-        a, b = _line_fit(u[use], h[use])
+        if flank_from == "axis":
+            a, b = _robust_line_fit(u[use], h[use])
+        else:
+            a, b = _line_fit(u[use], h[use])
         fits.append(None if not np.isfinite(b) else (a, b, u_start, u_end, crest, toe))
     return apex, fits
 
@@ -531,17 +563,21 @@ def _fit_flanks(u: np.ndarray, h: np.ndarray, window: tuple[float, float], min_w
 def silhouette_angle(sphere_pos, sphere_radius, axis_xy=(0.0, 0.0), plate_z: float = 0.0,
                      n_views: int = 8, du: float | None = None,
                      window: tuple[float, float] = (0.15, 0.85),
-                     particle_size: float | None = None) -> SilhouetteResult:
+                     particle_size: float | None = None,
+                     flank_from: str = "crest") -> SilhouetteResult:
     """Silhouette angle of repose: left and right flanks of ``n_views`` side views.
 
     Views at azimuths k * 180 / n_views deg (k = 0 .. n_views-1; 180 deg on is the mirror
     image). Pass the pile's spheres only. ``window``: fitted part of each flank as fractions of
-    its horizontal extent from the crest (module docstring). ``particle_size`` m (default
+    its horizontal extent from the crest, or from the axis with ``flank_from="axis"`` (module
+    docstring). ``particle_size`` m (default
     2 x mean radius): a flank narrower than 3 particle sizes is not fitted. NaN with n = 0 for
     empty or tiny piles.
     """
     if int(n_views) < 1:
         raise ValueError(f"n_views must be >= 1, got {n_views}")
+    if flank_from not in FLANK_REFERENCES:
+        raise ValueError(f"flank_from must be one of {FLANK_REFERENCES}, got {flank_from!r}")
     n_views = int(n_views)
     pos, rad = _spheres(sphere_pos, sphere_radius)
     azimuths = np.arange(n_views) * 180.0 / n_views
@@ -555,7 +591,7 @@ def silhouette_angle(sphere_pos, sphere_radius, axis_xy=(0.0, 0.0), plate_z: flo
         return SilhouetteResult(_nan_estimate("silhouette"), azimuths, per_view, apex_u, flanks)
     for v, az in enumerate(azimuths):
         u, h = silhouette_outline(pos, rad, az, axis_xy, plate_z, du)
-        apex, fits = _fit_flanks(u, h, window, MIN_PILE_RADIUS_BINS * size)
+        apex, fits = _fit_flanks(u, h, window, MIN_PILE_RADIUS_BINS * size, flank_from)
         apex_u[v] = apex
         for side_index, (side, fit) in enumerate(zip(("left", "right"), fits, strict=True)):
             if fit is None:
@@ -617,7 +653,8 @@ def measure_pile(sphere_pos, sphere_radius, sphere_body, axis_xy=(0.0, 0.0),
                  gap: float = 1e-3, bin_width: float | None = None,
                  surface_window: tuple[float, float] = (0.15, 0.85),
                  flank_window: tuple[float, float] = (0.15, 0.85),
-                 du: float | None = None, n_bodies: int | None = None) -> PileMeasurement:
+                 du: float | None = None, n_bodies: int | None = None,
+                 flank_from: str = "crest") -> PileMeasurement:
     """Measure a final pile state (all spheres of the scene; SI arrays, see module docstring).
 
     Finds the main pile (``pile_members``), then measures on its spheres only: surface and
@@ -641,7 +678,8 @@ def measure_pile(sphere_pos, sphere_radius, sphere_body, axis_xy=(0.0, 0.0),
         surface = _estimate("surface", _surface_from_heights(r_c, h, big_r, surface_window))
     else:
         surface = _nan_estimate("surface")
-    sil = silhouette_angle(p_pos, p_rad, axis, plate_z, n_views, du, flank_window, w)
+    sil = silhouette_angle(p_pos, p_rad, axis, plate_z, n_views, du, flank_window, w,
+                           flank_from)
     ratio = height_ratio_angle(p_pos, p_rad, axis, plate_z, big_r, w) if p_rad.size else np.nan
     return PileMeasurement(
         surface=surface,

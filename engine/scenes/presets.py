@@ -34,6 +34,8 @@ PRESET_NAMES: tuple[str, ...] = get_args(PresetName)
 FillProtocol = Literal["overflow", "flush"]
 FILL_PROTOCOLS: tuple[str, ...] = get_args(FillProtocol)
 
+FLANK_REFERENCES = ("crest", "axis")  # as engine.measure.repose.FLANK_REFERENCES
+
 AngleMethod = Literal["silhouette", "surface"]
 ANGLE_METHODS: tuple[str, ...] = get_args(AngleMethod)
 
@@ -74,6 +76,9 @@ class StackingSettings:
     # which measurement is the headline angle_deg: "silhouette" (default: the target 39.59 deg
     # was measured on a side photo, and the silhouette is what that photo shows) or "surface"
     angle_method: str = "silhouette"
+    # where a silhouette flank starts: "axis" (the tube's axis; robust to a nut standing on end
+    # at the top) or "crest" (the shoulder of the top); docs/stacking.md
+    flank_from: str = "axis"
     n_sectors: int = 8
     n_views: int = 8
 
@@ -114,6 +119,8 @@ class StackingSettings:
              f"1 to {MAX_TEMPLATE_CHARS} characters")
         need("angle_method", self.angle_method in ANGLE_METHODS,
              "{" + ", ".join(ANGLE_METHODS) + "}")
+        need("flank_from", self.flank_from in FLANK_REFERENCES,
+             "{" + ", ".join(FLANK_REFERENCES) + "}")
         need("n_sectors", 8 <= self.n_sectors <= 72, "[8, 72]")
         need("n_views", 4 <= self.n_views <= 72, "[4, 72]")
         for cap in ("fill_cap", "settle_cap", "final_settle_cap"):

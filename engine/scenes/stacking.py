@@ -271,7 +271,8 @@ def run_stacking(
     on_plate = act[sim.b_pos[act, 2] > -0.01]
     sp, sr, sb = sim.sphere_state(on_plate)
     meas = measure_pile(sp, sr, sb, axis_xy=(0.0, 0.0), plate_z=0.0,
-                        n_sectors=settings.n_sectors, n_views=settings.n_views)
+                        n_sectors=settings.n_sectors, n_views=settings.n_views,
+                        flank_from=settings.flank_from)
     wall = time.perf_counter() - t_start
     headline = meas.silhouette if settings.angle_method == "silhouette" else meas.surface
     result = StackingResult(
