@@ -81,7 +81,7 @@ PARAMETER_SPECS: dict[str, ParameterSpec] = {
     )
 }
 
-# The study's directly measured values (study.md sections 1-2) and steel as section 3 says.
+# The study's directly measured values (docs/study.md sections 1-2) and steel as section 1 says.
 STUDY_MEASURED: dict[str, float] = {
     "nut.poisson_ratio": 0.34,
     "nut.shear_modulus": 7.09e6,

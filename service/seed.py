@@ -9,7 +9,7 @@ from engine.params import BUILTIN_PARAMETER_SETS, validate_parameters
 from service.models import ParameterSet
 
 BUILTIN_DESCRIPTIONS = {
-    "study-measured": "the study's directly measured properties (study.md sections 1-2)",
+    "study-measured": "the study's directly measured properties (docs/study.md sections 1-2)",
     "study-calibrated": "the study's calibrated optimum with the steepest-ascent hold values",
 }
 

@@ -1,4 +1,4 @@
-"""Small scenes shared by the engine's physics tests (analytic cases of physics.md)."""
+"""Small scenes shared by the engine's physics tests (analytic cases of docs/physics.md)."""
 
 from __future__ import annotations
 

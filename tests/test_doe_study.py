@@ -1,4 +1,4 @@
-"""The reference study's statistics (shared/docs/study.md section 4) reproduced.
+"""The reference study's statistics (docs/study.md section 4) reproduced.
 
 Tolerance "to the printed precision": a figure printed with d decimals must lie within half a
 unit of its last digit (plus 1e-9 for binary noise), i.e. it rounds to what Design-Expert printed.

@@ -1,4 +1,4 @@
-"""Hertz normal impact and restitution against theory (physics.md "Normal-impact checks")."""
+"""Hertz normal impact and restitution against theory (docs/physics.md, impact references)."""
 
 from __future__ import annotations
 

@@ -149,7 +149,7 @@ def test_nut_layer_cone_angles(theta):
 def test_truncated_cone_silhouette_skips_the_flat_top():
     # a 40 deg cone cut flat at 60 % of its height (top radius 40 mm of 100): the silhouette
     # fits the flank below the shoulder; the surface method's fixed 15-85 % window of the base
-    # radius takes in the plateau, as physics.md defines it, and reads low.
+    # radius takes in the plateau, as docs/physics.md defines it, and reads low.
     pos, rad = sphere_cone(40.0, seed=7)
     keep = pos[:, 2] + rad <= 0.6 * 0.1 * np.tan(np.radians(40.0))
     m = measure_pile(pos[keep], rad[keep], np.arange(keep.sum()))

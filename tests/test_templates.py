@@ -15,7 +15,7 @@ from engine.dem.templates import (
     template_from_spec,
 )
 
-# physics.md "Rigid clumps": two unit spheres, centres 1 r apart, density 1.
+# docs/physics.md "Rigid clumps": two unit spheres, centres 1 r apart, density 1.
 TWO_SPHERES = [(0.0, 0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 1.0)]
 TWO_V, TWO_I_AXIAL, TWO_I_TRANS = 7.06858, 3.00415, 5.21308
 
@@ -68,7 +68,7 @@ def test_two_unit_spheres_match_physics_md(method):
 
 
 def test_sum_of_spheres_would_be_wrong():
-    # The union is what matters: the naive sum overstates the volume by 18.5 % (physics.md).
+    # The union is what matters: the naive sum overstates the volume by 18.5 % (docs/physics.md).
     t = make_template(TWO_SPHERES, units="m")
     assert 2 * 4 / 3 * np.pi / t.volume - 1 == pytest.approx(0.185, abs=0.001)
 
@@ -96,7 +96,7 @@ def test_nut_template_against_monte_carlo():
     np.testing.assert_allclose(t.rotation, np.eye(3), atol=1e-15)
     np.testing.assert_allclose(t.sphere_pos[:, 0] * 1e3, [8.4, 5.6, 2.8, 0, -2.8, -5.6, -8.4])
     assert t.bounding_radius == pytest.approx(0.0124)
-    # study.md: "one nut is about 2.3-2.5 cm3"
+    # docs/study.md: 1000 nuts weigh 2031.6 g at 875.4 kg/m3, so one nut is about 2.3 cm3
     assert 2.3e-6 < t.volume < 2.5e-6
 
     data = np.array(NUT_SPHERES_MM, dtype=float)

@@ -5,7 +5,7 @@ Pure functions and JSON-serialisable records; no service, database or numba. Fac
 engine's public parameter names (``engine.params``) in SI units; models work in coded units
 (-1 = low, +1 = high).
 
-Typical workflow (the reference study, ``shared/docs/study.md`` section 4)::
+Typical workflow (the reference study, ``docs/study.md`` section 4)::
 
     from engine.doe import *
     pb = plackett_burman(STUDY_SCREENING_FACTORS, n_runs=12, seed=1)   # pb.parameter_sets()

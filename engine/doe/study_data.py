@@ -1,4 +1,4 @@
-"""The reference study's calibration data (``shared/docs/study.md`` section 4), for examples,
+"""The reference study's calibration data (``docs/study.md`` section 4), for examples,
 tests and the documentation: the screening ranges, the steepest-ascent path and the 17-run
 Box-Behnken design with its stacking angles (degrees)."""
 
@@ -95,6 +95,6 @@ def study_box_behnken() -> Design:
         std_order=np.arange(1, n + 1),
         run_order=np.arange(1, n + 1),
         fixed=dict(STUDY_ASCENT_HOLD),
-        info={"center": 5, "source": "study.md section 4"},
+        info={"center": 5, "source": "docs/study.md section 4"},
         responses={"angle": runs[:, 3].astype(float)},
     )

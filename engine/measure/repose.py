@@ -8,7 +8,7 @@ Inputs are plain arrays in SI units:
 - ``axis_xy`` (2,) m: the vertical axis the pile formed on (the lifted cylinder's axis);
 - ``plate_z`` m: height of the plate the pile stands on. Gravity is along -z.
 
-Methods (physics.md "Angle of repose"; study.md section 2 for how the lab measured):
+Methods (docs/physics.md "Angle of repose"; docs/study.md section 2 for how the lab measured):
 
 ``surface_angle``
     N azimuthal sectors about the axis (default 8), radial bins of width ``bin_width``

@@ -1,4 +1,4 @@
-"""The cylinder-lifting stacking-angle test (study.md section 2), as an ordered list of stages.
+"""The cylinder-lifting stacking-angle test (docs/study.md, docs/stacking.md) as ordered stages.
 
 fill    the factory above the cylinder generates nuts (200/s in batches of 10) until the bed
         reaches the rim (or a set count), then waits until every nut has come down
