@@ -121,7 +121,7 @@ def bench_peer(phases: str, seed: int) -> dict:
     import numpy as np
 
     compile_s = warm()
-    from engine.dem import kernels as K
+    from engine.dem import state as S
     from engine.dem.factory import CylinderRegion, Factory
     from engine.dem.templates import NUT_TEMPLATE
 
@@ -190,7 +190,7 @@ def bench_peer(phases: str, seed: int) -> dict:
         "n_on_plate": int(sim.active().size),
         "n_carried_up": int(high.size),
         "pile_top_mm": float((sp[low, 2] + sr[low]).max() * 1000) if low.any() else 0.0,
-        "pair_rebuilds": int(sim.stats[K.STAT_REBUILDS]),
+        "pair_rebuilds": int(sim.stats[S.STAT_REBUILDS]),
         "peak_rss_mib": peak_rss_mib(),
     }
 

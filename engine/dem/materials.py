@@ -66,31 +66,83 @@ class PairProperties:
                                      f"value {value!r} outside the allowed range [{lo:g}, {hi:g}]")
 
 
-# Sub-model slots and their named variants. The first name of each slot is the default; the ids
-# are the positions in these tuples and are what the kernels receive.
-MODEL_CHOICES: dict[str, tuple[str, ...]] = {
-    # hertz: keeps the small tensile tail at the end of a contact, so the realised restitution
-    #   equals the input exactly (EDEM's Hertz-Mindlin as documented).
-    # hertz_clipped: F_n clipped at zero (raises realised e, e.g. 0.5 -> ~0.55).
-    "normal": ("hertz", "hertz_clipped"),
-    # mindlin: no-slip tangential spring with history and damping; off: frictionless.
-    "tangential": ("mindlin", "off"),
-    # total: Coulomb cap applied to spring + damping force (EDEM / physics.md);
-    # spring: cap applied to the spring force only, damping only while sticking (LIGGGHTS).
-    "coulomb": ("total", "spring"),
-    # type_a: EDEM standard, constant directional torque on each body's own angular velocity;
-    # relative: the same torque on the relative angular velocity (LIGGGHTS cdt);
-    # epsd: elastic-plastic spring-dashpot (EDEM type C, Ai et al. 2011); off.
-    "rolling": ("type_a", "relative", "epsd", "off"),
-    # lever arm of the rolling torque: com = contact point to the clump's centre of mass (EDEM),
-    # element = the element sphere's radius, reduced = R* (LIGGGHTS cdt).
-    "rolling_lever": ("com", "element", "reduced"),
-    # off: no cohesion; sjkr: simplified JKR, F = k * contact area (k = cohesion_energy_density).
-    "cohesion": ("off", "sjkr"),
-    # type A at rest: step = limited so one step cannot reverse the rotation (no chatter);
-    # none = the raw constant torque, chatter included (EDEM's behaviour, for comparison).
-    "rolling_limit": ("step", "none"),
+# The one table of contact sub-models: slot -> its variants as (name, what it does), the default
+# first. A variant's id is its position in its slot; MODEL_CHOICES, the kernels' id constants
+# below and the docs are all derived from this table. Add a variant at the END of its slot and
+# never reorder: the ids are compiled into the disk-cached kernels (engine/dem/contact.py), which
+# numba does not recompile when only this file changes.
+MODEL_TABLE: dict[str, tuple[tuple[str, str], ...]] = {
+    "normal": (
+        ("hertz", "Hertz spring + viscous damping; keeps the small tensile tail at the end of a "
+                  "contact, so the realised restitution equals the input exactly (EDEM)"),
+        ("hertz_clipped", "as hertz with F_n clipped at zero (raises the realised e, "
+                          "e.g. 0.5 -> ~0.55)"),
+    ),
+    "tangential": (
+        ("mindlin", "no-slip Mindlin spring on the accumulated displacement, with damping"),
+        ("off", "frictionless: no tangential force, no history"),
+    ),
+    "coulomb": (
+        ("total", "Coulomb cap mu_s |F_n| on spring + damping force (EDEM)"),
+        ("spring", "cap on the spring force only, damping only while sticking (LIGGGHTS)"),
+    ),
+    "rolling": (
+        ("type_a", "EDEM standard: constant torque mu_r |F_n| L against each body's own "
+                   "angular velocity"),
+        ("relative", "the same constant torque with lever R* on the relative angular velocity "
+                     "(LIGGGHTS rolling_friction cdt)"),
+        ("epsd", "elastic-plastic spring-dashpot on the relative rolling rotation "
+                 "(EDEM type C, Ai et al. 2011)"),
+        ("off", "no rolling resistance"),
+    ),
+    "rolling_lever": (
+        ("com", "type_a lever = distance from the contact point to the clump's centre of mass "
+                "(EDEM)"),
+        ("element", "type_a lever = the element sphere's radius"),
+        ("reduced", "type_a lever = R* (LIGGGHTS cdt)"),
+    ),
+    "cohesion": (
+        ("off", "no cohesion"),
+        ("sjkr", "simplified JKR: attraction k pi R* d = k x Hertz contact area "
+                 "(k = cohesion_energy_density, J/m3)"),
+    ),
+    "rolling_limit": (
+        ("step", "type_a limited so that one step cannot reverse the rotation (no chatter)"),
+        ("none", "the raw constant torque, chatter at rest included (EDEM's behaviour)"),
+    ),
 }
+
+# slot -> variant names, default first (what ModelSpec validates against)
+MODEL_CHOICES: dict[str, tuple[str, ...]] = {
+    slot: tuple(name for name, _ in variants) for slot, variants in MODEL_TABLE.items()
+}
+
+
+def model_id(slot: str, name: str) -> int:
+    """The integer id the kernels receive for variant ``name`` of ``slot``."""
+    return MODEL_CHOICES[slot].index(name)
+
+
+# Id constants the kernels compare against (numba freezes module-level ints into the machine
+# code, which is right for these: they are fixed by the table above). Name = SLOT_VARIANT;
+# tests/test_engine_variants.py checks that every variant has one and every one matches.
+NORMAL_HERTZ = model_id("normal", "hertz")
+NORMAL_HERTZ_CLIPPED = model_id("normal", "hertz_clipped")
+TANGENTIAL_MINDLIN = model_id("tangential", "mindlin")
+TANGENTIAL_OFF = model_id("tangential", "off")
+COULOMB_TOTAL = model_id("coulomb", "total")
+COULOMB_SPRING = model_id("coulomb", "spring")
+ROLLING_TYPE_A = model_id("rolling", "type_a")
+ROLLING_RELATIVE = model_id("rolling", "relative")
+ROLLING_EPSD = model_id("rolling", "epsd")
+ROLLING_OFF = model_id("rolling", "off")
+ROLLING_LEVER_COM = model_id("rolling_lever", "com")
+ROLLING_LEVER_ELEMENT = model_id("rolling_lever", "element")
+ROLLING_LEVER_REDUCED = model_id("rolling_lever", "reduced")
+COHESION_OFF = model_id("cohesion", "off")
+COHESION_SJKR = model_id("cohesion", "sjkr")
+ROLLING_LIMIT_STEP = model_id("rolling_limit", "step")
+ROLLING_LIMIT_NONE = model_id("rolling_limit", "none")
 
 MODEL_OPTIONS_DEFAULTS: dict[str, float] = {
     "epsd_damping_ratio": 0.3,  # eta_r of the type C viscous part

@@ -17,12 +17,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine.dem import kernels as K
+from engine.dem import kinematics
+from engine.dem import state as S
+from engine.dem.integrate import kinetic_energy
 from engine.dem.materials import Material, ModelSpec, PairProperties, build_pair_tables
+from engine.dem.neighbours import build_pairs
+from engine.dem.state import BODY_FIXED, BODY_FREE
+from engine.dem.step import run_steps
 from engine.dem.templates import ClumpTemplate
 from engine.params import ParameterError
-
-BODY_FREE, BODY_FIXED = 1, 2
 
 
 def rayleigh_time_step(radius: float, density: float, shear_modulus: float, poisson: float):
@@ -67,7 +70,7 @@ def random_quaternions(rng: np.random.Generator, n: int) -> np.ndarray:
 
 def quat_to_matrix(q: Sequence[float] | np.ndarray) -> np.ndarray:
     out = np.empty((3, 3))
-    K.quat_to_matrix(np.asarray(q, dtype=np.float64), out)
+    kinematics.quat_to_matrix(np.asarray(q, dtype=np.float64), out)
     return out
 
 
@@ -99,6 +102,8 @@ class Simulation:
         self.tables = build_pair_tables(self.materials, self.pairs)
         self.model = model if isinstance(model, ModelSpec) else ModelSpec.from_mapping(model)
         self.model_ids = self.model.ids()
+        self._model_record = S.model_record(self.model)
+        self._tables_record = S.tables_record(self.tables)
         if not (dt > 0 and math.isfinite(dt)):
             raise ParameterError("dt", "time step must be a positive number of seconds")
         self.dt = float(dt)
@@ -110,8 +115,7 @@ class Simulation:
         self.nb = 0
         self.ns = 0
         self.nw = 0
-        self.stats = np.zeros(8, dtype=np.int64)
-        self.stats[K.STAT_NEED_REBUILD] = 1
+        self.stats = S.empty_stats()
         self._alloc_bodies(body_capacity, body_capacity * 8)
         self._alloc_pairs(4 * body_capacity * 8)
         self._alloc_walls(0)
@@ -160,7 +164,7 @@ class Simulation:
                 self.p_key[:] = self.p_i * ns_cap + self.p_j
 
     def _alloc_pairs(self, cap: int) -> None:
-        n = int(self.stats[K.STAT_NPAIRS]) if hasattr(self, "p_i") else 0
+        n = int(self.stats[S.STAT_NPAIRS]) if hasattr(self, "p_i") else 0
         old = [getattr(self, a, None) for a in ("p_i", "p_j", "p_key", "p_hist", "p_roll")]
         self.p_i = np.zeros(cap, dtype=np.int64)
         self.p_j = np.zeros(cap, dtype=np.int64)
@@ -276,7 +280,7 @@ class Simulation:
                                      * scale)
         self.nb += 1
         self.ns += k
-        self.stats[K.STAT_NEED_REBUILD] = 1
+        self.stats[S.STAT_NEED_REBUILD] = 1
         return b
 
     def _add_wall(self, kind, point, direction, radius, length, velocity, material) -> int:
@@ -295,7 +299,7 @@ class Simulation:
         self.w_active = np.append(self.w_active, 1)
         self.nw += 1
         self._alloc_walls(self.nw)  # wall histories restart (walls are added before running)
-        self.walls.append(Wall("plane" if kind == K.WALL_PLANE else "cylinder", material,
+        self.walls.append(Wall("plane" if kind == S.WALL_PLANE else "cylinder", material,
                                self.nw - 1))
         return self.nw - 1
 
@@ -303,7 +307,7 @@ class Simulation:
                   velocity=(0.0, 0.0, 0.0)) -> int:
         """A flat wall through ``point`` facing ``normal``; contact only within ``extent`` of
         the point (a finite round plate), infinite by default."""
-        return self._add_wall(K.WALL_PLANE, point, normal, extent, 0.0, velocity, material)
+        return self._add_wall(S.WALL_PLANE, point, normal, extent, 0.0, velocity, material)
 
     def add_cylinder(self, base, axis, radius: float, length: float, material: str,
                      velocity=(0.0, 0.0, 0.0)) -> int:
@@ -311,7 +315,7 @@ class Simulation:
         surfaces and both rims are felt (nuts flowing out under a rising edge touch the rim)."""
         if not (radius > 0 and length > 0):
             raise ParameterError("walls.radius", "cylinder radius and length must be positive")
-        return self._add_wall(K.WALL_CYLINDER, base, axis, radius, length, velocity, material)
+        return self._add_wall(S.WALL_CYLINDER, base, axis, radius, length, velocity, material)
 
     def set_wall_velocity(self, wall: int, velocity: Sequence[float]) -> None:
         self.w_vel[wall] = velocity
@@ -324,7 +328,7 @@ class Simulation:
             self.b_vel[bodies] = 0.0
             self.b_angmom[bodies] = 0.0
             self.b_omega[bodies] = 0.0
-            self.stats[K.STAT_NEED_REBUILD] = 1
+            self.stats[S.STAT_NEED_REBUILD] = 1
 
     # ------------------------------------------------------------------ running
     def run(self, nsteps: int) -> None:
@@ -332,30 +336,19 @@ class Simulation:
         done = 0
         active_spheres = int(self.b_count[: self.nb][self.b_state[: self.nb] != 0].sum())
         while done < nsteps:
-            got = K.run_steps(
-                nsteps - done, self.dt, self.gravity, self.skin, self.nb, self.ns, self.nw,
-                self.model_ids, float(self.model.options["epsd_damping_ratio"]),
-                self.b_state, self.b_pos, self.b_vel, self.b_quat, self.b_angmom, self.b_omega,
-                self.b_invmass, self.b_inertia, self.b_bound, self.b_first, self.b_count,
-                self.b_rot, self.b_invI, self.b_force, self.b_torque, self.b_roll,
-                self.s_local, self.s_radius, self.s_type, self.s_body, self.s_pos,
-                self.s_pos_build, self.s_wall_hist, self.s_wall_roll,
-                self.p_i, self.p_j, self.p_key, self.p_hist, self.p_roll,
-                self.w_kind, self.w_point, self.w_dir, self.w_radius, self.w_length, self.w_vel,
-                self.w_type, self.w_active,
-                self.tables.e_star, self.tables.g_star, self.tables.beta, self.tables.mu_s,
-                self.tables.mu_r, self.tables.k_coh, self.stats,
-            )
+            got = run_steps(nsteps - done, self._config(), self._bodies(), self._spheres(),
+                            self._pairs(), self._walls(), self._tables_record,
+                            self._model_record, self.stats)
             done += got
             self.steps += got
             self.time += got * self.dt
             self.sphere_steps += got * active_spheres
-            if self.stats[K.STAT_STATUS] == K.STATUS_PAIR_OVERFLOW:
-                needed = int(-self.stats[K.STAT_NPAIRS])
-                self.stats[K.STAT_NPAIRS] = self._n_pairs_kept
+            if self.stats[S.STAT_STATUS] == S.STATUS_PAIR_OVERFLOW:
+                needed = int(-self.stats[S.STAT_NPAIRS])
+                self.stats[S.STAT_NPAIRS] = self._n_pairs_kept
                 self._alloc_pairs(int(needed * 1.5) + 64)
-                self.stats[K.STAT_NEED_REBUILD] = 1
-            self._n_pairs_kept = int(self.stats[K.STAT_NPAIRS])
+                self.stats[S.STAT_NEED_REBUILD] = 1
+            self._n_pairs_kept = int(self.stats[S.STAT_NPAIRS])
 
     _n_pairs_kept = 0
 
@@ -363,31 +356,49 @@ class Simulation:
         """Rebuild the Verlet list now (normally done inside ``run`` when needed)."""
         self.refresh()
         while True:
-            got = K.build_pairs(
-                self.b_state, self.b_pos, self.b_bound, self.b_first, self.b_count, self.s_pos,
-                self.s_radius, self.nb, self.s_radius.shape[0], self.skin, self.p_i, self.p_j,
-                self.p_key, self.p_hist, self.p_roll, int(self.stats[K.STAT_NPAIRS]),
-            )
+            got = build_pairs(self._bodies(), self._spheres(), self._pairs(), self.nb,
+                              self.skin, int(self.stats[S.STAT_NPAIRS]))
             if got >= 0:
                 break
             self._alloc_pairs(int(-got * 1.5) + 64)
-        self.stats[K.STAT_NPAIRS] = got
-        self.stats[K.STAT_NEED_REBUILD] = 0
+        self.stats[S.STAT_NPAIRS] = got
+        self.stats[S.STAT_NEED_REBUILD] = 0
         self._n_pairs_kept = got
         self.s_pos_build[: self.ns] = self.s_pos[: self.ns]
 
     def verlet_pairs(self) -> set[tuple[int, int]]:
         """The sphere pairs currently in the Verlet list."""
-        n = int(self.stats[K.STAT_NPAIRS])
+        n = int(self.stats[S.STAT_NPAIRS])
         return set(zip(self.p_i[:n].tolist(), self.p_j[:n].tolist(), strict=True))
 
     def refresh(self) -> None:
         """Recompute derived state (sphere positions, omega) without stepping."""
-        K.update_kinematics(
-            self.b_state, self.b_pos, self.b_quat, self.b_angmom, self.b_inertia, self.b_first,
-            self.b_count, self.b_rot, self.b_invI, self.b_omega, self.s_local, self.s_pos,
-            self.s_pos_build, self.nb,
-        )
+        kinematics.update_kinematics(self._bodies(), self._spheres(), self.nb)
+
+    # ------------------------------------------------------------------ the kernels' records
+    # Built for each kernel call from the arrays (which are replaced when they grow); building
+    # one costs microseconds.
+    def _bodies(self) -> S.Bodies:
+        return S.Bodies(self.b_state, self.b_pos, self.b_vel, self.b_quat, self.b_angmom,
+                        self.b_omega, self.b_invmass, self.b_inertia, self.b_bound, self.b_first,
+                        self.b_count, self.b_rot, self.b_invI, self.b_force, self.b_torque,
+                        self.b_roll)
+
+    def _spheres(self) -> S.Spheres:
+        return S.Spheres(self.s_local, self.s_radius, self.s_type, self.s_body, self.s_pos,
+                         self.s_pos_build, self.s_wall_hist, self.s_wall_roll)
+
+    def _pairs(self) -> S.Pairs:
+        return S.Pairs(self.p_i, self.p_j, self.p_key, self.p_hist, self.p_roll)
+
+    def _walls(self) -> S.Walls:
+        return S.Walls(self.w_kind, self.w_point, self.w_dir, self.w_radius, self.w_length,
+                       self.w_vel, self.w_type, self.w_active)
+
+    def _config(self) -> S.Config:
+        g = self.gravity
+        return S.Config(self.dt, (float(g[0]), float(g[1]), float(g[2])), float(self.skin),
+                        self.nb, self.ns, self.nw)
 
     # ------------------------------------------------------------------ views of the state
     def active(self) -> np.ndarray:
@@ -398,8 +409,7 @@ class Simulation:
 
     def kinetic_energy(self) -> tuple[float, float]:
         """(translational, rotational) kinetic energy of the free bodies, J."""
-        return K.kinetic_energy(self.nb, self.b_state, self.b_vel, self.b_angmom,
-                                self.b_invmass, self.b_invI)
+        return kinetic_energy(self._bodies(), self.nb)
 
     def sphere_state(self, bodies: np.ndarray | None = None):
         """(positions (n,3), radii (n,), body index (n,)) of the spheres of the given (default
@@ -429,7 +439,7 @@ class Simulation:
     def contact_pairs(self) -> set[tuple[int, int]]:
         """The sphere pairs in geometric contact now (from the Verlet list)."""
         self.refresh()
-        n = int(self.stats[K.STAT_NPAIRS])
+        n = int(self.stats[S.STAT_NPAIRS])
         i, j = self.p_i[:n], self.p_j[:n]
         d = np.linalg.norm(self.s_pos[i] - self.s_pos[j], axis=1)
         touching = d < self.s_radius[i] + self.s_radius[j]

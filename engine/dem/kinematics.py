@@ -1,0 +1,87 @@
+"""Derived body and sphere state: rotation matrices, inverse inertia, angular velocity, sphere
+positions (engine/dem/state.py describes the records)."""
+
+from __future__ import annotations
+
+from engine.dem.jit import njit
+from engine.dem.state import BODY_FREE, BODY_INACTIVE
+
+
+@njit
+def quat_to_matrix(q, out):
+    """Rotation matrix of unit quaternion q = (w, x, y, z), written into out (3,3)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    out[0, 0] = 1.0 - 2.0 * (y * y + z * z)
+    out[0, 1] = 2.0 * (x * y - w * z)
+    out[0, 2] = 2.0 * (x * z + w * y)
+    out[1, 0] = 2.0 * (x * y + w * z)
+    out[1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    out[1, 2] = 2.0 * (y * z - w * x)
+    out[2, 0] = 2.0 * (x * z - w * y)
+    out[2, 1] = 2.0 * (y * z + w * x)
+    out[2, 2] = 1.0 - 2.0 * (x * x + y * y)
+
+
+@njit
+def point_velocity(bodies, b, rx, ry, rz):
+    """Velocity V + omega x r of the point at r (from the centre of mass) of body b, m/s."""
+    v = bodies.vel
+    w = bodies.omega
+    return (v[b, 0] + w[b, 1] * rz - w[b, 2] * ry,
+            v[b, 1] + w[b, 2] * rx - w[b, 0] * rz,
+            v[b, 2] + w[b, 0] * ry - w[b, 1] * rx)
+
+
+@njit
+def update_kinematics(bodies, spheres, nb):
+    """Rotation matrices, space inverse inertia, angular velocity, sphere positions.
+
+    Returns the largest squared sphere displacement since the last neighbour-list build.
+    """
+    b_state = bodies.state
+    b_pos = bodies.pos
+    b_angmom = bodies.angmom
+    b_inertia = bodies.inertia
+    b_invI = bodies.inv_inertia
+    b_omega = bodies.omega
+    s_local = spheres.local
+    s_pos = spheres.pos
+    s_pos_build = spheres.pos_build
+    max_d2 = 0.0
+    for b in range(nb):
+        st = b_state[b]
+        if st == BODY_INACTIVE:
+            continue
+        R = bodies.rot[b]
+        quat_to_matrix(bodies.quat[b], R)
+        # invI = R diag(1/I) R^T; a fixed body has no inverse inertia (it feels no torque)
+        for r in range(3):
+            for c in range(3):
+                acc = 0.0
+                if st == BODY_FREE:
+                    for k in range(3):
+                        acc += R[r, k] * R[c, k] / b_inertia[b, k]
+                b_invI[b, r, c] = acc
+        if st == BODY_FREE:
+            for r in range(3):
+                b_omega[b, r] = (
+                    b_invI[b, r, 0] * b_angmom[b, 0]
+                    + b_invI[b, r, 1] * b_angmom[b, 1]
+                    + b_invI[b, r, 2] * b_angmom[b, 2]
+                )
+        px, py, pz = b_pos[b, 0], b_pos[b, 1], b_pos[b, 2]
+        for s in range(bodies.first[b], bodies.first[b] + bodies.count[b]):
+            lx, ly, lz = s_local[s, 0], s_local[s, 1], s_local[s, 2]
+            x = px + R[0, 0] * lx + R[0, 1] * ly + R[0, 2] * lz
+            y = py + R[1, 0] * lx + R[1, 1] * ly + R[1, 2] * lz
+            z = pz + R[2, 0] * lx + R[2, 1] * ly + R[2, 2] * lz
+            s_pos[s, 0] = x
+            s_pos[s, 1] = y
+            s_pos[s, 2] = z
+            dx = x - s_pos_build[s, 0]
+            dy = y - s_pos_build[s, 1]
+            dz = z - s_pos_build[s, 2]
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 > max_d2:
+                max_d2 = d2
+    return max_d2

@@ -1,0 +1,95 @@
+"""Walls: planes (optionally finite round plates) and finite open cylinders, and the forces
+between every sphere and every wall (each through ``contact.contact``, the law shared with
+sphere-sphere contacts)."""
+
+from __future__ import annotations
+
+import math
+
+from engine.dem.contact import Other, clear_history, contact
+from engine.dem.jit import njit
+from engine.dem.state import BODY_FREE, WALL_PLANE
+
+
+@njit
+def plane_overlap(o, axis, along, r, extent):
+    """Overlap of a sphere (radius r, centre o from the plane's point) with a plane of normal
+    axis; along = o . axis. Only the front side, within ``extent`` of the point. Returns
+    (overlap, n); overlap <= 0: no contact."""
+    if along < r and along > -r:
+        qx = o[0] - along * axis[0]
+        qy = o[1] - along * axis[1]
+        qz = o[2] - along * axis[2]
+        if qx * qx + qy * qy + qz * qz <= extent * extent:
+            return r - along, axis
+    return -1.0, (0.0, 0.0, 0.0)
+
+
+@njit
+def cylinder_overlap(o, axis, along, r, radius, length):
+    """Overlap of a sphere with an open tube of zero wall thickness (inner wall, outer wall and
+    both rims): the closest point of the tube surface is at the axial coordinate clamped to
+    [0, length], out at the radius. o: the sphere's centre from the base centre; along = o .
+    axis. Returns (overlap, n); overlap <= 0: no contact."""
+    ax, ay, az = axis
+    hh = along
+    if hh < 0.0:
+        hh = 0.0
+    elif hh > length:
+        hh = length
+    qx = o[0] - along * ax
+    qy = o[1] - along * ay
+    qz = o[2] - along * az
+    rho2 = qx * qx + qy * qy + qz * qz
+    # far from the tube surface radially: no contact possible
+    near = rho2 > (radius - r) * (radius - r) if radius > r else True
+    if near and rho2 < (radius + r) * (radius + r) and along > -r and \
+            along < length + r and rho2 > 0.0:
+        rho = math.sqrt(rho2)
+        cxw = hh * ax + qx * (radius / rho)
+        cyw = hh * ay + qy * (radius / rho)
+        czw = hh * az + qz * (radius / rho)
+        gx = o[0] - cxw
+        gy = o[1] - cyw
+        gz = o[2] - czw
+        g = math.sqrt(gx * gx + gy * gy + gz * gz)
+        if g < r and g > 0.0:
+            return r - g, (gx / g, gy / g, gz / g)
+    return -1.0, (0.0, 0.0, 0.0)
+
+
+@njit
+def wall_forces(bodies, spheres, walls, tables, model, ns, nw, dt):
+    """Forces between every sphere of a free body and every active wall; a wall's history row
+    for sphere s is s * nw + w. Returns the contact count."""
+    n_contacts = 0
+    s_pos = spheres.pos
+    for s in range(ns):
+        if bodies.state[spheres.body[s]] != BODY_FREE:
+            continue
+        r = spheres.radius[s]
+        px = s_pos[s, 0]
+        py = s_pos[s, 1]
+        pz = s_pos[s, 2]
+        for w in range(nw):
+            h = s * nw + w
+            overlap = -1.0
+            n = (0.0, 0.0, 0.0)
+            if walls.active[w]:
+                o = (px - walls.point[w, 0], py - walls.point[w, 1], pz - walls.point[w, 2])
+                axis = (walls.axis[w, 0], walls.axis[w, 1], walls.axis[w, 2])
+                along = o[0] * axis[0] + o[1] * axis[1] + o[2] * axis[2]
+                if walls.kind[w] == WALL_PLANE:
+                    overlap, n = plane_overlap(o, axis, along, r, walls.radius[w])
+                else:
+                    overlap, n = cylinder_overlap(o, axis, along, r, walls.radius[w],
+                                                  walls.length[w])
+            if overlap <= 0.0:
+                clear_history(spheres.wall_hist, spheres.wall_roll, h)
+                continue
+            n_contacts += 1
+            other = Other(-1, r, walls.type[w],
+                          (walls.vel[w, 0], walls.vel[w, 1], walls.vel[w, 2]))
+            contact(bodies, spheres, tables, model, dt, s, other, n, overlap, spheres.wall_hist,
+                    spheres.wall_roll, h)
+    return n_contacts
