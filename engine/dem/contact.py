@@ -16,7 +16,7 @@ import math
 from collections import namedtuple
 
 from engine.dem.jit import njit
-from engine.dem.kinematics import point_velocity
+from engine.dem.kinematics import is_still, point_velocity
 from engine.dem.materials import (
     COHESION_OFF,
     COULOMB_TOTAL,
@@ -212,12 +212,21 @@ def clear_history(hist, roll, h):
 
 @njit
 def pair_forces(bodies, spheres, pairs, tables, model, n_pairs, dt):
-    """Forces of all sphere-sphere contacts in the Verlet list. Returns the contact count."""
+    """Forces of all sphere-sphere contacts in the Verlet list. Returns the contact count.
+
+    A pair whose two bodies are both still (asleep, or fixed at rest, one of them asleep) is
+    skipped: neither side moves, so its force and history stay as they are (engine/dem/sleep.py).
+    """
     s_pos = spheres.pos
+    asleep = bodies.asleep
     n_contacts = 0
     for k in range(n_pairs):
         i = pairs.i[k]
         j = pairs.j[k]
+        a = spheres.body[i]
+        b = spheres.body[j]
+        if asleep[a] + asleep[b] > 0 and is_still(bodies, a) and is_still(bodies, b):
+            continue
         dx = s_pos[i, 0] - s_pos[j, 0]
         dy = s_pos[i, 1] - s_pos[j, 1]
         dz = s_pos[i, 2] - s_pos[j, 2]
@@ -239,7 +248,7 @@ def pair_forces(bodies, spheres, pairs, tables, model, n_pairs, dt):
         n_contacts += 1
         dist = math.sqrt(d2)
         n = (dx / dist, dy / dist, dz / dist)
-        other = Other(spheres.body[j], rj, spheres.type[j], (0.0, 0.0, 0.0))
+        other = Other(b, rj, spheres.type[j], (0.0, 0.0, 0.0))
         contact(bodies, spheres, tables, model, dt, i, other, n, rsum - dist, pairs.hist,
                 pairs.roll, k)
     return n_contacts

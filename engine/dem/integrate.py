@@ -7,7 +7,7 @@ import math
 
 from engine.dem.contact import type_a_torque
 from engine.dem.jit import njit
-from engine.dem.state import BODY_FIXED, BODY_FREE, BODY_INACTIVE
+from engine.dem.state import ASLEEP, BODY_FIXED, BODY_FREE, BODY_INACTIVE
 
 
 @njit
@@ -90,7 +90,8 @@ def integrate(bodies, nb, gravity, dt, model):
 
     gravity: 3-tuple, m/s2. The type A rolling moment (bodies.roll, a magnitude) is applied as
     the model's rolling_limit says (``contact.type_a_torque``). A fixed body moves with its
-    prescribed velocity.
+    prescribed velocity; a sleeping body stays where it is (velocity and angular momentum
+    held at zero, engine/dem/sleep.py).
     """
     gx, gy, gz = gravity
     b_state = bodies.state
@@ -106,6 +107,8 @@ def integrate(bodies, nb, gravity, dt, model):
         if st == BODY_FIXED:  # prescribed motion: carried along with its velocity
             for k in range(3):
                 b_pos[b, k] += dt * b_vel[b, k]
+            continue
+        if bodies.asleep[b] == ASLEEP:
             continue
         im = bodies.invmass[b]
         b_vel[b, 0] += dt * (b_force[b, 0] * im + gx)

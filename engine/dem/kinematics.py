@@ -4,7 +4,7 @@ positions (engine/dem/state.py describes the records)."""
 from __future__ import annotations
 
 from engine.dem.jit import njit
-from engine.dem.state import BODY_FREE, BODY_INACTIVE
+from engine.dem.state import ASLEEP, AWAKE, BODY_FIXED, BODY_FREE, BODY_INACTIVE
 
 
 @njit
@@ -30,6 +30,26 @@ def point_velocity(bodies, b, rx, ry, rz):
     return (v[b, 0] + w[b, 1] * rz - w[b, 2] * ry,
             v[b, 1] + w[b, 2] * rx - w[b, 0] * rz,
             v[b, 2] + w[b, 0] * ry - w[b, 1] * rx)
+
+
+@njit
+def is_moving(bodies, b):
+    """Could body b have moved during the last step: awake and free, or fixed with a velocity."""
+    st = bodies.state[b]
+    if st == BODY_FREE:
+        return bodies.asleep[b] == AWAKE
+    if st == BODY_FIXED:
+        v = bodies.vel
+        return v[b, 0] != 0.0 or v[b, 1] != 0.0 or v[b, 2] != 0.0
+    return False
+
+
+@njit
+def is_still(bodies, b):
+    """Body b neither moves nor can be moved this step: asleep, or fixed without velocity."""
+    if bodies.asleep[b] == ASLEEP:
+        return True
+    return bodies.state[b] == BODY_FIXED and not is_moving(bodies, b)
 
 
 @njit

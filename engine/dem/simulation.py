@@ -7,6 +7,11 @@
 
 Arrays have a capacity and grow on demand (Python side, between calls); inside ``run`` no
 Python runs between steps. SI units.
+
+Why this module is longer than 500 lines: it is one class, the single owner of the state arrays
+(storage and growth, building the scene, sleep control, running, views of the state); its
+invariants (capacities, the pair-key stride, wall-history rows, the rebuild flag) tie those
+parts together, and splitting the class would scatter them.
 """
 
 from __future__ import annotations
@@ -74,6 +79,22 @@ def quat_to_matrix(q: Sequence[float] | np.ndarray) -> np.ndarray:
     return out
 
 
+@dataclass(frozen=True)
+class SleepSettings:
+    """Sleeping bodies (engine/dem/sleep.py): a free body whose speed and angular speed times
+    its bounding radius stay below ``speed`` (m/s) for ``time`` (s) of continuous steps falls
+    asleep when nothing moving can reach it, and wakes exactly when something moving can."""
+
+    speed: float  # m/s
+    time: float  # s
+
+    def validate(self) -> None:
+        if not (self.speed > 0 and math.isfinite(self.speed)):
+            raise ParameterError("sleep.speed", "must be a positive speed (m/s)")
+        if not (self.time > 0 and math.isfinite(self.time)):
+            raise ParameterError("sleep.time", "must be a positive duration (s)")
+
+
 @dataclass
 class Wall:
     kind: str  # "plane" or "cylinder"
@@ -93,6 +114,7 @@ class Simulation:
         gravity: Sequence[float] = (0.0, 0.0, -9.81),
         skin: float | None = None,
         body_capacity: int = 64,
+        sleep: SleepSettings | None = None,
     ):
         self.materials = list(materials)
         self.material_index = {m.name: k for k, m in enumerate(self.materials)}
@@ -122,6 +144,9 @@ class Simulation:
         self.body_template: list[int] = []
         self.templates: list[ClumpTemplate] = []
         self.min_sphere_radius = math.inf
+        self.sleep: SleepSettings | None = None
+        self._wall_snapshot: tuple[bytes, bytes] | None = None
+        self.set_sleep(sleep)
 
     # ------------------------------------------------------------------ storage
     def _alloc_bodies(self, nb_cap: int, ns_cap: int) -> None:
@@ -150,6 +175,8 @@ class Simulation:
         self.b_force = grow(g(self, "b_force", None), (nb_cap, 3))
         self.b_torque = grow(g(self, "b_torque", None), (nb_cap, 3))
         self.b_roll = grow(g(self, "b_roll", None), nb_cap)
+        self.b_asleep = grow(g(self, "b_asleep", None), nb_cap, np.int64)
+        self.b_calm = grow(g(self, "b_calm", None), nb_cap)
         old_ns_cap = int(g(self, "s_radius").shape[0]) if hasattr(self, "s_radius") else 0
         if ns_cap != old_ns_cap:
             self.s_local = grow(g(self, "s_local", None), (ns_cap, 3))
@@ -320,10 +347,58 @@ class Simulation:
     def set_wall_velocity(self, wall: int, velocity: Sequence[float]) -> None:
         self.w_vel[wall] = velocity
 
+    # ------------------------------------------------------------------ sleeping bodies
+    def set_sleep(self, sleep: SleepSettings | None) -> None:
+        """Enable sleeping bodies with these thresholds, or disable them (None: every sleeper
+        wakes). Off by default."""
+        if sleep is not None:
+            sleep.validate()
+        else:
+            self.wake()
+        self.sleep = sleep
+
+    @property
+    def n_sleeping(self) -> int:
+        """How many bodies sleep now."""
+        return int(self.stats[S.STAT_NSLEEPING])
+
+    def sleeping(self) -> np.ndarray:
+        """Indices of the sleeping bodies."""
+        return np.flatnonzero(self.b_asleep[: self.nb] == S.ASLEEP)
+
+    def wake(self, bodies: np.ndarray | Sequence[int] | None = None) -> None:
+        """Wake the given bodies (default all). Needed after changing a body's state from Python
+        (velocity, position): the kernels only see changes they make themselves, new bodies,
+        removed bodies and wall changes."""
+        idx = slice(0, self.nb) if bodies is None else np.asarray(bodies, dtype=np.int64)
+        self.b_asleep[idx] = S.AWAKE
+        self.b_calm[idx] = 0.0
+        self.stats[S.STAT_NSLEEPING] = int(np.sum(self.b_asleep[: self.nb] == S.ASLEEP))
+
+    def _wake_partners(self, bodies: np.ndarray) -> None:
+        """Wake the sleepers in the Verlet list with any of these bodies (they lose a contact)."""
+        n = int(self.stats[S.STAT_NPAIRS])
+        bi, bj = self.s_body[self.p_i[:n]], self.s_body[self.p_j[:n]]
+        gone = np.zeros(self.nb, dtype=bool)
+        gone[bodies] = True
+        partners = np.union1d(bj[gone[bi]], bi[gone[bj]])
+        if partners.size:
+            self.wake(partners)
+
+    def _walls_changed(self) -> bool:
+        """Did Python change a wall (moved it, (de)activated it) since the last run?"""
+        snap = (self.w_point.tobytes(), self.w_active.tobytes())
+        changed = self._wall_snapshot is not None and snap != self._wall_snapshot
+        self._wall_snapshot = snap
+        return changed
+
     def remove_bodies(self, bodies: np.ndarray) -> None:
         """Deactivate bodies (they leave the scene; their slots are not reused)."""
         bodies = np.asarray(bodies, dtype=np.int64)
         if bodies.size:
+            if self.n_sleeping:
+                self._wake_partners(bodies)
+            self.wake(bodies)
             self.b_state[bodies] = 0
             self.b_vel[bodies] = 0.0
             self.b_angmom[bodies] = 0.0
@@ -334,6 +409,8 @@ class Simulation:
     def run(self, nsteps: int) -> None:
         """Advance nsteps time steps (grows the pair buffers when the kernel asks)."""
         done = 0
+        if self._walls_changed() and self.n_sleeping:
+            self.wake()  # a wall a sleeper rests on may have gone
         active_spheres = int(self.b_count[: self.nb][self.b_state[: self.nb] != 0].sum())
         while done < nsteps:
             got = run_steps(nsteps - done, self._config(), self._bodies(), self._spheres(),
@@ -349,6 +426,7 @@ class Simulation:
                 self._alloc_pairs(int(needed * 1.5) + 64)
                 self.stats[S.STAT_NEED_REBUILD] = 1
             self._n_pairs_kept = int(self.stats[S.STAT_NPAIRS])
+        self._walls_changed()  # the kernels moved the walls: that is no change from Python
 
     _n_pairs_kept = 0
 
@@ -382,7 +460,7 @@ class Simulation:
         return S.Bodies(self.b_state, self.b_pos, self.b_vel, self.b_quat, self.b_angmom,
                         self.b_omega, self.b_invmass, self.b_inertia, self.b_bound, self.b_first,
                         self.b_count, self.b_rot, self.b_invI, self.b_force, self.b_torque,
-                        self.b_roll)
+                        self.b_roll, self.b_asleep, self.b_calm)
 
     def _spheres(self) -> S.Spheres:
         return S.Spheres(self.s_local, self.s_radius, self.s_type, self.s_body, self.s_pos,
@@ -397,8 +475,14 @@ class Simulation:
 
     def _config(self) -> S.Config:
         g = self.gravity
+        speed, time, check = 0.0, 0.0, 1
+        if self.sleep is not None:
+            speed, time = float(self.sleep.speed), float(self.sleep.time)
+            # calm bodies are put to sleep at most 10 % of the sleep time late; the pass costs
+            # about as much as one sweep of the pair list
+            check = max(1, int(0.1 * time / self.dt))
         return S.Config(self.dt, (float(g[0]), float(g[1]), float(g[2])), float(self.skin),
-                        self.nb, self.ns, self.nw)
+                        self.nb, self.ns, self.nw, speed, time, check)
 
     # ------------------------------------------------------------------ views of the state
     def active(self) -> np.ndarray:

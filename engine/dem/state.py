@@ -13,7 +13,9 @@ Bodies (rigid clumps; capacity NB)
     principal moments; bound (NB,) bounding radius about the centre of mass; first, count (NB,)
     its contiguous sphere range; rot (NB,3,3) rotation matrix and inv_inertia (NB,3,3) space-
     frame inverse inertia (derived); force, torque (NB,3) and roll (NB,) accumulators (roll:
-    the summed type A rolling moment magnitude, applied by the integrator).
+    the summed type A rolling moment magnitude, applied by the integrator); asleep (NB,) sleep
+    state (AWAKE / ASLEEP; WAKING and CANDIDATE only inside the sleep kernels) and calm_time
+    (NB,) s, how long the body has been below the sleep speed (engine/dem/sleep.py).
 Spheres (elements; capacity NS)
     local (NS,3) centre in the body frame; radius; type (material index); body; pos (NS,3)
     space position (derived); pos_build (NS,3) position at the last list build; wall_hist,
@@ -28,7 +30,9 @@ Walls (NW)
 Tables (NT,NT): e_star, g_star, beta, mu_s, mu_r, k_coh (``materials.PairTables``).
 Model: the variant id of each sub-model slot (``materials.MODEL_TABLE``) and the one float
     option (epsd_damping_ratio).
-Config: dt, gravity (3 floats), skin, and the used counts nb, ns, nw.
+Config: dt, gravity (3 floats), skin, the used counts nb, ns, nw, and the sleep settings:
+    sleep_speed (m/s, 0 = sleep off), sleep_time (s), sleep_check (steps between the passes
+    that put calm bodies to sleep).
 """
 
 from __future__ import annotations
@@ -42,7 +46,7 @@ from engine.dem.materials import MODEL_CHOICES, ModelSpec, PairTables
 Bodies = namedtuple(
     "Bodies",
     ["state", "pos", "vel", "quat", "angmom", "omega", "invmass", "inertia", "bound", "first",
-     "count", "rot", "inv_inertia", "force", "torque", "roll"],
+     "count", "rot", "inv_inertia", "force", "torque", "roll", "asleep", "calm_time"],
 )
 Spheres = namedtuple(
     "Spheres", ["local", "radius", "type", "body", "pos", "pos_build", "wall_hist", "wall_roll"]
@@ -52,15 +56,20 @@ Walls = namedtuple("Walls", ["kind", "point", "axis", "radius", "length", "vel",
 Tables = namedtuple("Tables", ["e_star", "g_star", "beta", "mu_s", "mu_r", "k_coh"])
 # one field per slot of materials.MODEL_TABLE, in its order, then the float option
 Model = namedtuple("Model", [*MODEL_CHOICES, "epsd_damping_ratio"])
-Config = namedtuple("Config", ["dt", "gravity", "skin", "nb", "ns", "nw"])
+Config = namedtuple("Config", ["dt", "gravity", "skin", "nb", "ns", "nw", "sleep_speed",
+                               "sleep_time", "sleep_check"])
 
 # body states
 BODY_INACTIVE, BODY_FREE, BODY_FIXED = 0, 1, 2
+# sleep states (Bodies.asleep)
+AWAKE, ASLEEP, WAKING, CANDIDATE = 0, 1, 2, 3
 # wall kinds
 WALL_PLANE, WALL_CYLINDER = 0, 1
 
 # stats (int64 array the step loop reports through): slots and status codes
 STAT_NPAIRS, STAT_REBUILDS, STAT_NEED_REBUILD, STAT_STATUS, STAT_NCONTACTS = 0, 1, 2, 3, 4
+# sleepers now; steps since the last fall-asleep pass
+STAT_NSLEEPING, STAT_SLEEP_CLOCK = 5, 6
 STATUS_OK, STATUS_PAIR_OVERFLOW = 0, 1
 N_STATS = 8
 

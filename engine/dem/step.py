@@ -8,11 +8,14 @@ from engine.dem.integrate import integrate
 from engine.dem.jit import njit
 from engine.dem.kinematics import update_kinematics
 from engine.dem.neighbours import build_pairs
+from engine.dem.sleep import update_sleep
 from engine.dem.state import (
     STAT_NCONTACTS,
     STAT_NEED_REBUILD,
     STAT_NPAIRS,
+    STAT_NSLEEPING,
     STAT_REBUILDS,
+    STAT_SLEEP_CLOCK,
     STAT_STATUS,
     STATUS_OK,
     STATUS_PAIR_OVERFLOW,
@@ -27,6 +30,8 @@ def run_steps(nsteps, config, bodies, spheres, pairs, walls, tables, model, stat
     Stops early (stats[STAT_STATUS] = STATUS_PAIR_OVERFLOW, stats[STAT_NPAIRS] = -needed) when
     the pair buffers are too small; the caller grows them and calls again. The list is rebuilt
     when a sphere has moved more than skin/2 since the last build or stats[STAT_NEED_REBUILD].
+    With config.sleep_speed > 0, sleeping bodies are woken and put to sleep before the forces
+    (engine/dem/sleep.py); stats[STAT_NSLEEPING] counts them.
     """
     dt = config.dt
     skin = config.skin
@@ -51,6 +56,13 @@ def run_steps(nsteps, config, bodies, spheres, pairs, walls, tables, model, stat
             for s in range(ns):
                 for k in range(3):
                     spheres.pos_build[s, k] = spheres.pos[s, k]
+        if config.sleep_speed > 0.0:
+            stats[STAT_SLEEP_CLOCK] += 1
+            check = stats[STAT_SLEEP_CLOCK] >= config.sleep_check
+            if check:
+                stats[STAT_SLEEP_CLOCK] = 0
+            stats[STAT_NSLEEPING] = update_sleep(bodies, spheres, pairs, walls, n_pairs, config,
+                                                 stats[STAT_NSLEEPING], check)
         for b in range(nb):
             for k in range(3):
                 bodies.force[b, k] = 0.0

@@ -8,7 +8,7 @@ import math
 
 from engine.dem.contact import Other, clear_history, contact
 from engine.dem.jit import njit
-from engine.dem.state import BODY_FREE, WALL_PLANE
+from engine.dem.state import ASLEEP, BODY_FREE, WALL_PLANE
 
 
 @njit
@@ -60,12 +60,15 @@ def cylinder_overlap(o, axis, along, r, radius, length):
 
 @njit
 def wall_forces(bodies, spheres, walls, tables, model, ns, nw, dt):
-    """Forces between every sphere of a free body and every active wall; a wall's history row
-    for sphere s is s * nw + w. Returns the contact count."""
+    """Forces between every sphere of a free, awake body and every active wall; a wall's
+    history row for sphere s is s * nw + w. Returns the contact count. A sleeper is skipped:
+    a moving wall within reach would have woken it (engine/dem/sleep.py), so its walls are
+    still and their forces and histories stay as they are."""
     n_contacts = 0
     s_pos = spheres.pos
     for s in range(ns):
-        if bodies.state[spheres.body[s]] != BODY_FREE:
+        a = spheres.body[s]
+        if bodies.state[a] != BODY_FREE or bodies.asleep[a] == ASLEEP:
             continue
         r = spheres.radius[s]
         px = s_pos[s, 0]
