@@ -57,6 +57,9 @@ def update_kinematics(bodies, spheres, nb):
     """Rotation matrices, space inverse inertia, angular velocity, sphere positions.
 
     Returns the largest squared sphere displacement since the last neighbour-list build.
+    A sleeper is skipped: its quaternion and (zero) angular momentum have not changed since its
+    derived state was last computed, and its displacement since the last build cannot grow (it
+    is below skin/2, or the list would have been rebuilt).
     """
     b_state = bodies.state
     b_pos = bodies.pos
@@ -70,7 +73,7 @@ def update_kinematics(bodies, spheres, nb):
     max_d2 = 0.0
     for b in range(nb):
         st = b_state[b]
-        if st == BODY_INACTIVE:
+        if st == BODY_INACTIVE or bodies.asleep[b] == ASLEEP:
             continue
         R = bodies.rot[b]
         quat_to_matrix(bodies.quat[b], R)
