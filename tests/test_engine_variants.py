@@ -14,7 +14,14 @@ import numpy as np
 import pytest
 
 from engine.dem import materials
-from engine.dem.materials import MODEL_CHOICES, MODEL_TABLE, Material, ModelSpec, PairProperties
+from engine.dem.materials import (
+    MODEL_CHOICES,
+    MODEL_DEFAULTS,
+    MODEL_TABLE,
+    Material,
+    ModelSpec,
+    PairProperties,
+)
 from engine.dem.simulation import Simulation, rayleigh_time_step
 from engine.dem.state import Model, model_record
 from engine.dem.templates import NUT_SPHERES_MM, make_template, sphere_template
@@ -84,7 +91,8 @@ def test_every_variant_has_its_id_constant_and_nothing_else_does():
 def test_spec_ids_and_the_kernel_record_follow_the_table():
     assert Model._fields[:-1] == tuple(MODEL_TABLE)
     default = ModelSpec()
-    assert all(getattr(default, slot) == MODEL_CHOICES[slot][0] for slot in MODEL_TABLE)
+    assert all(getattr(default, slot) == MODEL_DEFAULTS[slot] for slot in MODEL_TABLE)
+    assert all(MODEL_DEFAULTS[slot] in MODEL_CHOICES[slot] for slot in MODEL_TABLE)
     for slot, names in MODEL_CHOICES.items():
         for k, name in enumerate(names):
             spec = ModelSpec.from_mapping({slot: name})

@@ -112,9 +112,18 @@ MODEL_TABLE: dict[str, tuple[tuple[str, str], ...]] = {
     ),
 }
 
-# slot -> variant names, default first (what ModelSpec validates against)
+# slot -> variant names in id order (what ModelSpec validates against)
 MODEL_CHOICES: dict[str, tuple[str, ...]] = {
     slot: tuple(name for name, _ in variants) for slot, variants in MODEL_TABLE.items()
+}
+
+# The default of each slot: its first variant, except where a later finding changed it without
+# renumbering the ids. rolling_limit: EDEM's type A is the raw torque (its documentation has no
+# limiter); on the study's overflowed stacking test the limiter flattened the piles by 2-6 deg
+# against EDEM's runs (docs/stacking.md), so the default follows EDEM.
+MODEL_DEFAULTS: dict[str, str] = {
+    **{slot: variants[0][0] for slot, variants in MODEL_TABLE.items()},
+    "rolling_limit": "none",
 }
 
 
@@ -151,13 +160,13 @@ MODEL_OPTIONS_DEFAULTS: dict[str, float] = {
 
 @dataclass(frozen=True)
 class ModelSpec:
-    normal: str = "hertz"
-    tangential: str = "mindlin"
-    coulomb: str = "total"
-    rolling: str = "type_a"
-    rolling_lever: str = "com"
-    cohesion: str = "off"
-    rolling_limit: str = "step"
+    normal: str = MODEL_DEFAULTS["normal"]
+    tangential: str = MODEL_DEFAULTS["tangential"]
+    coulomb: str = MODEL_DEFAULTS["coulomb"]
+    rolling: str = MODEL_DEFAULTS["rolling"]
+    rolling_lever: str = MODEL_DEFAULTS["rolling_lever"]
+    cohesion: str = MODEL_DEFAULTS["cohesion"]
+    rolling_limit: str = MODEL_DEFAULTS["rolling_limit"]
     options: dict[str, float] = field(default_factory=lambda: dict(MODEL_OPTIONS_DEFAULTS))
 
     @classmethod

@@ -72,6 +72,11 @@ class StackingSettings:
     lift_clearance_mm: float = 3.0  # rim above the highest nut when the lift ends
     final_settle_cap: float = 2.0
     min_stage_time: float = 0.1  # s, a settle stage lasts at least this long
+    # sleeping bodies (docs/engine.md): a nut calmer than sleep_speed for sleep_time is frozen
+    # until something moving comes within reach; 0 turns it off. 2 mm/s is a fifth of the
+    # settle criterion: such a nut moves 0.1 mm (1 % of its size) in the 0.05 s it must stay calm
+    sleep_speed: float = 0.002  # m/s
+    sleep_time: float = 0.05  # s
     template: str = "nut"
     # which measurement is the headline angle_deg: "silhouette" (default: the target 39.59 deg
     # was measured on a side photo, and the silhouette is what that photo shows) or "surface"
@@ -115,6 +120,8 @@ class StackingSettings:
         need("landed_speed", 1e-5 <= self.landed_speed <= 1.0, "[1e-5, 1] m/s")
         need("lift_clearance_mm", 0 <= self.lift_clearance_mm <= 100, "[0, 100] mm")
         need("min_stage_time", 0 <= self.min_stage_time <= 10, "[0, 10] s")
+        need("sleep_speed", 0 <= self.sleep_speed <= 0.1, "[0, 0.1] m/s (0: no sleeping)")
+        need("sleep_time", 0.001 <= self.sleep_time <= 10, "[0.001, 10] s")
         need("template", 1 <= len(self.template) <= MAX_TEMPLATE_CHARS,
              f"1 to {MAX_TEMPLATE_CHARS} characters")
         need("angle_method", self.angle_method in ANGLE_METHODS,

@@ -25,7 +25,7 @@ import numpy as np
 from engine import ENGINE_VERSION
 from engine.dem.factory import CylinderRegion, Factory
 from engine.dem.materials import Material, ModelSpec, PairProperties
-from engine.dem.simulation import Simulation, rayleigh_time_step
+from engine.dem.simulation import Simulation, SleepSettings, rayleigh_time_step
 from engine.dem.templates import NUT_TEMPLATE, ClumpTemplate, template_from_spec
 from engine.params import ParameterError, validate_parameters
 from engine.result import Progress, StackingResult, StageRecord
@@ -142,7 +142,9 @@ def run_stacking(
     dt = settings.time_step_fraction * rayleigh_time_step(
         r_min, params["nut.density"], params["nut.shear_modulus"], params["nut.poisson_ratio"]
     )
-    sim = Simulation(materials, pairs, dt=dt, model=spec, body_capacity=256)
+    sleep = (SleepSettings(settings.sleep_speed, settings.sleep_time)
+             if settings.sleep_speed > 0 else None)
+    sim = Simulation(materials, pairs, dt=dt, model=spec, body_capacity=256, sleep=sleep)
     rc = settings.cylinder_diameter_mm / 2000.0
     hc = settings.cylinder_height_mm / 1000.0
     plate_r = settings.plate_radius_mm / 1000.0
