@@ -158,6 +158,8 @@ def main() -> None:
     ap.add_argument("--out", default="bench_fidelity_out")
     ap.add_argument("--remeasure", action="store_true",
                     help="measure the stored piles again instead of using stored angles")
+    ap.add_argument("--report-only", action="store_true",
+                    help="print the figures of the stored runs, run nothing")
     ap.add_argument("--flank-from", default="axis", choices=("axis", "crest"),
                     help="silhouette flank reference used by --remeasure")
     args = ap.parse_args()
@@ -187,7 +189,7 @@ def main() -> None:
         done = out / f"{label}_s{seed}" / "row.json"
         if done.exists():
             rows.append(json.loads(done.read_text()))
-        else:
+        elif not args.report_only:
             todo.append((label, params, seed))
     print(f"preset {args.preset}, model {model or 'default'}, overrides {overrides or 'none'}: "
           f"{len(rows)} stored, {len(todo)} to run on {args.jobs} process(es)", flush=True)
