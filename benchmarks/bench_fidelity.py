@@ -149,6 +149,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="paper")
     ap.add_argument("--replicates", type=int, default=1, help="seeds per Box-Behnken run")
+    ap.add_argument("--replicate-from", type=int, default=0,
+                    help="run replicates from this index on (lower ones are run elsewhere)")
     ap.add_argument("--optimum", type=int, default=0, help="seeds at the study's optimum")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--runs", default="", help="comma-separated run numbers (default all 17)")
@@ -180,7 +182,7 @@ def main() -> None:
     runs = [int(x) for x in args.runs.split(",")] if args.runs else list(range(1, n_runs + 1))
     tasks = []
     for i in runs:
-        for j in range(args.replicates):
+        for j in range(args.replicate_from, args.replicates):
             tasks.append((f"bbd{i:02d}", bbd_parameters(i - 1), 1000 * i + j))
     for j in range(args.optimum):
         tasks.append(("optimum", {**STUDY_ASCENT_HOLD, **STUDY_OPTIMUM}, 50000 + j))
