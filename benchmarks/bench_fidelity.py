@@ -149,6 +149,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="paper")
     ap.add_argument("--replicates", type=int, default=1, help="seeds per Box-Behnken run")
+    ap.add_argument("--replicate-from", type=int, default=0,
+                    help="run replicates from this index on (lower ones are run elsewhere)")
     ap.add_argument("--optimum", type=int, default=0, help="seeds at the study's optimum")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--runs", default="", help="comma-separated run numbers (default all 17)")
@@ -158,6 +160,10 @@ def main() -> None:
     ap.add_argument("--out", default="bench_fidelity_out")
     ap.add_argument("--remeasure", action="store_true",
                     help="measure the stored piles again instead of using stored angles")
+    ap.add_argument("--report-only", action="store_true",
+                    help="print the figures of the stored runs, run nothing")
+    ap.add_argument("--flank-from", default="axis", choices=("axis", "crest"),
+                    help="silhouette flank reference used by --remeasure")
     args = ap.parse_args()
 
     model = dict(kv.split("=", 1) for kv in args.model)
@@ -176,7 +182,7 @@ def main() -> None:
     runs = [int(x) for x in args.runs.split(",")] if args.runs else list(range(1, n_runs + 1))
     tasks = []
     for i in runs:
-        for j in range(args.replicates):
+        for j in range(args.replicate_from, args.replicates):
             tasks.append((f"bbd{i:02d}", bbd_parameters(i - 1), 1000 * i + j))
     for j in range(args.optimum):
         tasks.append(("optimum", {**STUDY_ASCENT_HOLD, **STUDY_OPTIMUM}, 50000 + j))
@@ -185,7 +191,7 @@ def main() -> None:
         done = out / f"{label}_s{seed}" / "row.json"
         if done.exists():
             rows.append(json.loads(done.read_text()))
-        else:
+        elif not args.report_only:
             todo.append((label, params, seed))
     print(f"preset {args.preset}, model {model or 'default'}, overrides {overrides or 'none'}: "
           f"{len(rows)} stored, {len(todo)} to run on {args.jobs} process(es)", flush=True)
@@ -202,7 +208,7 @@ def main() -> None:
                   f"({row['n_in_pile']} in pile, {row['wall_s']:.0f} s)", flush=True)
     if args.remeasure:
         for row in rows:
-            new = remeasure(out / f"{row['label']}_s{row['seed']}")
+            new = remeasure(out / f"{row['label']}_s{row['seed']}", flank_from=args.flank_from)
             if new:
                 row.update(new)
     report(rows, n_runs, args.optimum)

@@ -7,6 +7,11 @@
 
 Arrays have a capacity and grow on demand (Python side, between calls); inside ``run`` no
 Python runs between steps. SI units.
+
+Why this module is longer than 500 lines: it is one class, the single owner of the state arrays
+(storage and growth, building the scene, sleep control, running, views of the state); its
+invariants (capacities, the pair-key stride, wall-history rows, the rebuild flag) tie those
+parts together, and splitting the class would scatter them.
 """
 
 from __future__ import annotations
@@ -17,12 +22,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine.dem import kernels as K
+from engine.dem import kinematics
+from engine.dem import state as S
+from engine.dem.integrate import kinetic_energy
 from engine.dem.materials import Material, ModelSpec, PairProperties, build_pair_tables
+from engine.dem.neighbours import build_pairs
+from engine.dem.state import BODY_FIXED, BODY_FREE
+from engine.dem.step import run_steps
 from engine.dem.templates import ClumpTemplate
 from engine.params import ParameterError
-
-BODY_FREE, BODY_FIXED = 1, 2
 
 
 def rayleigh_time_step(radius: float, density: float, shear_modulus: float, poisson: float):
@@ -67,8 +75,24 @@ def random_quaternions(rng: np.random.Generator, n: int) -> np.ndarray:
 
 def quat_to_matrix(q: Sequence[float] | np.ndarray) -> np.ndarray:
     out = np.empty((3, 3))
-    K.quat_to_matrix(np.asarray(q, dtype=np.float64), out)
+    kinematics.quat_to_matrix(np.asarray(q, dtype=np.float64), out)
     return out
+
+
+@dataclass(frozen=True)
+class SleepSettings:
+    """Sleeping bodies (engine/dem/sleep.py): a free body whose speed and angular speed times
+    its bounding radius stay below ``speed`` (m/s) for ``time`` (s) of continuous steps falls
+    asleep when nothing moving can reach it, and wakes exactly when something moving can."""
+
+    speed: float  # m/s
+    time: float  # s
+
+    def validate(self) -> None:
+        if not (self.speed > 0 and math.isfinite(self.speed)):
+            raise ParameterError("sleep.speed", "must be a positive speed (m/s)")
+        if not (self.time > 0 and math.isfinite(self.time)):
+            raise ParameterError("sleep.time", "must be a positive duration (s)")
 
 
 @dataclass
@@ -90,6 +114,7 @@ class Simulation:
         gravity: Sequence[float] = (0.0, 0.0, -9.81),
         skin: float | None = None,
         body_capacity: int = 64,
+        sleep: SleepSettings | None = None,
     ):
         self.materials = list(materials)
         self.material_index = {m.name: k for k, m in enumerate(self.materials)}
@@ -99,6 +124,8 @@ class Simulation:
         self.tables = build_pair_tables(self.materials, self.pairs)
         self.model = model if isinstance(model, ModelSpec) else ModelSpec.from_mapping(model)
         self.model_ids = self.model.ids()
+        self._model_record = S.model_record(self.model)
+        self._tables_record = S.tables_record(self.tables)
         if not (dt > 0 and math.isfinite(dt)):
             raise ParameterError("dt", "time step must be a positive number of seconds")
         self.dt = float(dt)
@@ -110,14 +137,16 @@ class Simulation:
         self.nb = 0
         self.ns = 0
         self.nw = 0
-        self.stats = np.zeros(8, dtype=np.int64)
-        self.stats[K.STAT_NEED_REBUILD] = 1
+        self.stats = S.empty_stats()
         self._alloc_bodies(body_capacity, body_capacity * 8)
         self._alloc_pairs(4 * body_capacity * 8)
         self._alloc_walls(0)
         self.body_template: list[int] = []
         self.templates: list[ClumpTemplate] = []
         self.min_sphere_radius = math.inf
+        self.sleep: SleepSettings | None = None
+        self._wall_snapshot: tuple[bytes, bytes] | None = None
+        self.set_sleep(sleep)
 
     # ------------------------------------------------------------------ storage
     def _alloc_bodies(self, nb_cap: int, ns_cap: int) -> None:
@@ -146,6 +175,8 @@ class Simulation:
         self.b_force = grow(g(self, "b_force", None), (nb_cap, 3))
         self.b_torque = grow(g(self, "b_torque", None), (nb_cap, 3))
         self.b_roll = grow(g(self, "b_roll", None), nb_cap)
+        self.b_asleep = grow(g(self, "b_asleep", None), nb_cap, np.int64)
+        self.b_calm = grow(g(self, "b_calm", None), nb_cap)
         old_ns_cap = int(g(self, "s_radius").shape[0]) if hasattr(self, "s_radius") else 0
         if ns_cap != old_ns_cap:
             self.s_local = grow(g(self, "s_local", None), (ns_cap, 3))
@@ -160,7 +191,7 @@ class Simulation:
                 self.p_key[:] = self.p_i * ns_cap + self.p_j
 
     def _alloc_pairs(self, cap: int) -> None:
-        n = int(self.stats[K.STAT_NPAIRS]) if hasattr(self, "p_i") else 0
+        n = int(self.stats[S.STAT_NPAIRS]) if hasattr(self, "p_i") else 0
         old = [getattr(self, a, None) for a in ("p_i", "p_j", "p_key", "p_hist", "p_roll")]
         self.p_i = np.zeros(cap, dtype=np.int64)
         self.p_j = np.zeros(cap, dtype=np.int64)
@@ -276,7 +307,7 @@ class Simulation:
                                      * scale)
         self.nb += 1
         self.ns += k
-        self.stats[K.STAT_NEED_REBUILD] = 1
+        self.stats[S.STAT_NEED_REBUILD] = 1
         return b
 
     def _add_wall(self, kind, point, direction, radius, length, velocity, material) -> int:
@@ -295,7 +326,7 @@ class Simulation:
         self.w_active = np.append(self.w_active, 1)
         self.nw += 1
         self._alloc_walls(self.nw)  # wall histories restart (walls are added before running)
-        self.walls.append(Wall("plane" if kind == K.WALL_PLANE else "cylinder", material,
+        self.walls.append(Wall("plane" if kind == S.WALL_PLANE else "cylinder", material,
                                self.nw - 1))
         return self.nw - 1
 
@@ -303,7 +334,7 @@ class Simulation:
                   velocity=(0.0, 0.0, 0.0)) -> int:
         """A flat wall through ``point`` facing ``normal``; contact only within ``extent`` of
         the point (a finite round plate), infinite by default."""
-        return self._add_wall(K.WALL_PLANE, point, normal, extent, 0.0, velocity, material)
+        return self._add_wall(S.WALL_PLANE, point, normal, extent, 0.0, velocity, material)
 
     def add_cylinder(self, base, axis, radius: float, length: float, material: str,
                      velocity=(0.0, 0.0, 0.0)) -> int:
@@ -311,51 +342,91 @@ class Simulation:
         surfaces and both rims are felt (nuts flowing out under a rising edge touch the rim)."""
         if not (radius > 0 and length > 0):
             raise ParameterError("walls.radius", "cylinder radius and length must be positive")
-        return self._add_wall(K.WALL_CYLINDER, base, axis, radius, length, velocity, material)
+        return self._add_wall(S.WALL_CYLINDER, base, axis, radius, length, velocity, material)
 
     def set_wall_velocity(self, wall: int, velocity: Sequence[float]) -> None:
         self.w_vel[wall] = velocity
+
+    # ------------------------------------------------------------------ sleeping bodies
+    def set_sleep(self, sleep: SleepSettings | None) -> None:
+        """Enable sleeping bodies with these thresholds, or disable them (None: every sleeper
+        wakes). Off by default."""
+        if sleep is not None:
+            sleep.validate()
+        else:
+            self.wake()
+        self.sleep = sleep
+
+    @property
+    def n_sleeping(self) -> int:
+        """How many bodies sleep now."""
+        return int(self.stats[S.STAT_NSLEEPING])
+
+    def sleeping(self) -> np.ndarray:
+        """Indices of the sleeping bodies."""
+        return np.flatnonzero(self.b_asleep[: self.nb] == S.ASLEEP)
+
+    def wake(self, bodies: np.ndarray | Sequence[int] | None = None) -> None:
+        """Wake the given bodies (default all). Needed after changing a body's state from Python
+        (velocity, position): the kernels only see changes they make themselves, new bodies,
+        removed bodies and wall changes."""
+        idx = slice(0, self.nb) if bodies is None else np.asarray(bodies, dtype=np.int64)
+        self.b_asleep[idx] = S.AWAKE
+        self.b_calm[idx] = 0.0
+        self.stats[S.STAT_NSLEEPING] = int(np.sum(self.b_asleep[: self.nb] == S.ASLEEP))
+
+    def _wake_partners(self, bodies: np.ndarray) -> None:
+        """Wake the sleepers in the Verlet list with any of these bodies (they lose a contact)."""
+        n = int(self.stats[S.STAT_NPAIRS])
+        bi, bj = self.s_body[self.p_i[:n]], self.s_body[self.p_j[:n]]
+        gone = np.zeros(self.nb, dtype=bool)
+        gone[bodies] = True
+        partners = np.union1d(bj[gone[bi]], bi[gone[bj]])
+        if partners.size:
+            self.wake(partners)
+
+    def _walls_changed(self) -> bool:
+        """Did Python change a wall (moved it, (de)activated it) since the last run?"""
+        snap = (self.w_point.tobytes(), self.w_active.tobytes())
+        changed = self._wall_snapshot is not None and snap != self._wall_snapshot
+        self._wall_snapshot = snap
+        return changed
 
     def remove_bodies(self, bodies: np.ndarray) -> None:
         """Deactivate bodies (they leave the scene; their slots are not reused)."""
         bodies = np.asarray(bodies, dtype=np.int64)
         if bodies.size:
+            if self.n_sleeping:
+                self._wake_partners(bodies)
+            self.wake(bodies)
             self.b_state[bodies] = 0
             self.b_vel[bodies] = 0.0
             self.b_angmom[bodies] = 0.0
             self.b_omega[bodies] = 0.0
-            self.stats[K.STAT_NEED_REBUILD] = 1
+            self.stats[S.STAT_NEED_REBUILD] = 1
 
     # ------------------------------------------------------------------ running
     def run(self, nsteps: int) -> None:
         """Advance nsteps time steps (grows the pair buffers when the kernel asks)."""
         done = 0
+        if self._walls_changed() and self.n_sleeping:
+            self.wake()  # a wall a sleeper rests on may have gone
         active_spheres = int(self.b_count[: self.nb][self.b_state[: self.nb] != 0].sum())
         while done < nsteps:
-            got = K.run_steps(
-                nsteps - done, self.dt, self.gravity, self.skin, self.nb, self.ns, self.nw,
-                self.model_ids, float(self.model.options["epsd_damping_ratio"]),
-                self.b_state, self.b_pos, self.b_vel, self.b_quat, self.b_angmom, self.b_omega,
-                self.b_invmass, self.b_inertia, self.b_bound, self.b_first, self.b_count,
-                self.b_rot, self.b_invI, self.b_force, self.b_torque, self.b_roll,
-                self.s_local, self.s_radius, self.s_type, self.s_body, self.s_pos,
-                self.s_pos_build, self.s_wall_hist, self.s_wall_roll,
-                self.p_i, self.p_j, self.p_key, self.p_hist, self.p_roll,
-                self.w_kind, self.w_point, self.w_dir, self.w_radius, self.w_length, self.w_vel,
-                self.w_type, self.w_active,
-                self.tables.e_star, self.tables.g_star, self.tables.beta, self.tables.mu_s,
-                self.tables.mu_r, self.tables.k_coh, self.stats,
-            )
+            got = run_steps(nsteps - done, self._config(), self._bodies(), self._spheres(),
+                            self._pairs(), self._walls(), self._tables_record,
+                            self._model_record, self.stats)
             done += got
             self.steps += got
             self.time += got * self.dt
             self.sphere_steps += got * active_spheres
-            if self.stats[K.STAT_STATUS] == K.STATUS_PAIR_OVERFLOW:
-                needed = int(-self.stats[K.STAT_NPAIRS])
-                self.stats[K.STAT_NPAIRS] = self._n_pairs_kept
+            if self.stats[S.STAT_STATUS] == S.STATUS_PAIR_OVERFLOW:
+                needed = int(-self.stats[S.STAT_NPAIRS])
+                self.stats[S.STAT_NPAIRS] = self._n_pairs_kept
                 self._alloc_pairs(int(needed * 1.5) + 64)
-                self.stats[K.STAT_NEED_REBUILD] = 1
-            self._n_pairs_kept = int(self.stats[K.STAT_NPAIRS])
+                self.stats[S.STAT_NEED_REBUILD] = 1
+            self._n_pairs_kept = int(self.stats[S.STAT_NPAIRS])
+        self._walls_changed()  # the kernels moved the walls: that is no change from Python
 
     _n_pairs_kept = 0
 
@@ -363,31 +434,55 @@ class Simulation:
         """Rebuild the Verlet list now (normally done inside ``run`` when needed)."""
         self.refresh()
         while True:
-            got = K.build_pairs(
-                self.b_state, self.b_pos, self.b_bound, self.b_first, self.b_count, self.s_pos,
-                self.s_radius, self.nb, self.s_radius.shape[0], self.skin, self.p_i, self.p_j,
-                self.p_key, self.p_hist, self.p_roll, int(self.stats[K.STAT_NPAIRS]),
-            )
+            got = build_pairs(self._bodies(), self._spheres(), self._pairs(), self.nb,
+                              self.skin, int(self.stats[S.STAT_NPAIRS]))
             if got >= 0:
                 break
             self._alloc_pairs(int(-got * 1.5) + 64)
-        self.stats[K.STAT_NPAIRS] = got
-        self.stats[K.STAT_NEED_REBUILD] = 0
+        self.stats[S.STAT_NPAIRS] = got
+        self.stats[S.STAT_NEED_REBUILD] = 0
         self._n_pairs_kept = got
         self.s_pos_build[: self.ns] = self.s_pos[: self.ns]
 
     def verlet_pairs(self) -> set[tuple[int, int]]:
         """The sphere pairs currently in the Verlet list."""
-        n = int(self.stats[K.STAT_NPAIRS])
+        n = int(self.stats[S.STAT_NPAIRS])
         return set(zip(self.p_i[:n].tolist(), self.p_j[:n].tolist(), strict=True))
 
     def refresh(self) -> None:
         """Recompute derived state (sphere positions, omega) without stepping."""
-        K.update_kinematics(
-            self.b_state, self.b_pos, self.b_quat, self.b_angmom, self.b_inertia, self.b_first,
-            self.b_count, self.b_rot, self.b_invI, self.b_omega, self.s_local, self.s_pos,
-            self.s_pos_build, self.nb,
-        )
+        kinematics.update_kinematics(self._bodies(), self._spheres(), self.nb)
+
+    # ------------------------------------------------------------------ the kernels' records
+    # Built for each kernel call from the arrays (which are replaced when they grow); building
+    # one costs microseconds.
+    def _bodies(self) -> S.Bodies:
+        return S.Bodies(self.b_state, self.b_pos, self.b_vel, self.b_quat, self.b_angmom,
+                        self.b_omega, self.b_invmass, self.b_inertia, self.b_bound, self.b_first,
+                        self.b_count, self.b_rot, self.b_invI, self.b_force, self.b_torque,
+                        self.b_roll, self.b_asleep, self.b_calm)
+
+    def _spheres(self) -> S.Spheres:
+        return S.Spheres(self.s_local, self.s_radius, self.s_type, self.s_body, self.s_pos,
+                         self.s_pos_build, self.s_wall_hist, self.s_wall_roll)
+
+    def _pairs(self) -> S.Pairs:
+        return S.Pairs(self.p_i, self.p_j, self.p_key, self.p_hist, self.p_roll)
+
+    def _walls(self) -> S.Walls:
+        return S.Walls(self.w_kind, self.w_point, self.w_dir, self.w_radius, self.w_length,
+                       self.w_vel, self.w_type, self.w_active)
+
+    def _config(self) -> S.Config:
+        g = self.gravity
+        speed, time, check = 0.0, 0.0, 1
+        if self.sleep is not None:
+            speed, time = float(self.sleep.speed), float(self.sleep.time)
+            # calm bodies are put to sleep at most 10 % of the sleep time late; the pass costs
+            # about as much as one sweep of the pair list
+            check = max(1, int(0.1 * time / self.dt))
+        return S.Config(self.dt, (float(g[0]), float(g[1]), float(g[2])), float(self.skin),
+                        self.nb, self.ns, self.nw, speed, time, check)
 
     # ------------------------------------------------------------------ views of the state
     def active(self) -> np.ndarray:
@@ -398,8 +493,7 @@ class Simulation:
 
     def kinetic_energy(self) -> tuple[float, float]:
         """(translational, rotational) kinetic energy of the free bodies, J."""
-        return K.kinetic_energy(self.nb, self.b_state, self.b_vel, self.b_angmom,
-                                self.b_invmass, self.b_invI)
+        return kinetic_energy(self._bodies(), self.nb)
 
     def sphere_state(self, bodies: np.ndarray | None = None):
         """(positions (n,3), radii (n,), body index (n,)) of the spheres of the given (default
@@ -429,7 +523,7 @@ class Simulation:
     def contact_pairs(self) -> set[tuple[int, int]]:
         """The sphere pairs in geometric contact now (from the Verlet list)."""
         self.refresh()
-        n = int(self.stats[K.STAT_NPAIRS])
+        n = int(self.stats[S.STAT_NPAIRS])
         i, j = self.p_i[:n], self.p_j[:n]
         d = np.linalg.norm(self.s_pos[i] - self.s_pos[j], axis=1)
         touching = d < self.s_radius[i] + self.s_radius[j]
