@@ -198,3 +198,31 @@ def test_sleep_settings_are_checked():
     assert sim.n_sleeping == 1
     sim.set_sleep(None)  # off again: everyone wakes
     assert sim.n_sleeping == 0 and sim.sleeping().size == 0
+
+
+@pytest.mark.parametrize("wake", ["exact", "speed"])
+def test_speed_rule_ignores_a_slow_partner_and_exact_rule_does_not(wake):
+    # a sphere asleep in free space; a second drifts into it at half the sleep speed. The
+    # exact rule wakes the sleeper before the contact; the "speed" rule (not exact, named so)
+    # keeps it asleep, and the slow sphere rebounds from it as from an immovable body
+    sleep = SleepSettings(speed=2e-3, time=0.2, wake=wake)
+    sim = _sim(gravity=(0.0, 0.0, 0.0), sleep=sleep, plate=False)
+    tpl = sphere_template(R)
+    sim.add_body(tpl, "nut", (0.0, 0.0, 0.0))
+    sim.run(round(0.25 / DT))
+    assert sim.n_sleeping == 1
+    v = 1e-3
+    sim.add_body(tpl, "nut", (-2 * R - 2e-5, 0.0, 0.0), velocity=(v, 0.0, 0.0))
+    sim.run(round(0.1 / DT))  # 20 um to go: contact after 0.02 s, over well before 0.1 s
+    if wake == "exact":
+        assert 0 not in sim.sleeping()
+        assert sim.b_vel[0, 0] > 0.0  # it was pushed
+    else:
+        assert list(sim.sleeping()) == [0]
+        assert sim.b_pos[0, 0] == 0.0 and sim.b_vel[0, 0] == 0.0
+        assert sim.b_vel[1, 0] < 0.0  # rebounded
+
+
+def test_unknown_wake_rule_is_refused():
+    with pytest.raises(ParameterError):
+        _sim(sleep=SleepSettings(speed=1e-3, time=0.1, wake="sometimes"))

@@ -87,8 +87,14 @@ class SleepSettings:
 
     speed: float  # m/s
     time: float  # s
+    # "exact": any moving body within reach wakes a sleeper; "speed": only bodies faster than
+    # ``speed`` do (not exact: see engine/dem/sleep.py)
+    wake: str = "exact"
 
     def validate(self) -> None:
+        if self.wake not in S.SLEEP_WAKE_RULES:
+            raise ParameterError("sleep.wake", f"unknown rule {self.wake!r}; allowed: "
+                                 + ", ".join(S.SLEEP_WAKE_RULES))
         if not (self.speed > 0 and math.isfinite(self.speed)):
             raise ParameterError("sleep.speed", "must be a positive speed (m/s)")
         if not (self.time > 0 and math.isfinite(self.time)):
@@ -475,14 +481,15 @@ class Simulation:
 
     def _config(self) -> S.Config:
         g = self.gravity
-        speed, time, check = 0.0, 0.0, 1
+        speed, time, check, wake = 0.0, 0.0, 1, S.WAKE_EXACT
         if self.sleep is not None:
+            wake = S.SLEEP_WAKE_RULES.index(self.sleep.wake)
             speed, time = float(self.sleep.speed), float(self.sleep.time)
             # calm bodies are put to sleep at most 10 % of the sleep time late; the pass costs
             # about as much as one sweep of the pair list
             check = max(1, int(0.1 * time / self.dt))
         return S.Config(self.dt, (float(g[0]), float(g[1]), float(g[2])), float(self.skin),
-                        self.nb, self.ns, self.nw, speed, time, check)
+                        self.nb, self.ns, self.nw, speed, time, check, wake)
 
     # ------------------------------------------------------------------ views of the state
     def active(self) -> np.ndarray:

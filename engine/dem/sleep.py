@@ -19,6 +19,13 @@ bounding radius are both below ``sleep_speed``; calm for ``sleep_time`` continuo
 candidate. Every ``sleep_check`` steps the candidates that are not within reach of anything
 moving (other than other candidates) fall asleep together, with their velocity and angular
 momentum set to zero. A body with a moving partner stays awake, so a sleeper never has one.
+
+The ``speed`` wake rule (``SleepSettings.wake``) is the islands-and-thresholds rule of game
+physics engines and is NOT exact: only partners faster than ``sleep_speed`` (linear, or angular
+times bounding radius), fixed bodies with a velocity and moving walls wake a sleeper or keep a
+candidate awake. A calm awake body resting on a sleeper then meets an immovable one, and the
+sleeper ignores its slow pushes; whether a stacking angle keeps its distribution under this rule
+must be measured (replicates with and without), not assumed.
 """
 
 from __future__ import annotations
@@ -27,8 +34,32 @@ import math
 
 from engine.dem.jit import njit
 from engine.dem.kinematics import is_moving
-from engine.dem.state import ASLEEP, AWAKE, BODY_FREE, CANDIDATE, WAKING, WALL_PLANE
+from engine.dem.state import (
+    ASLEEP,
+    AWAKE,
+    BODY_FIXED,
+    BODY_FREE,
+    CANDIDATE,
+    WAKE_EXACT,
+    WAKING,
+    WALL_PLANE,
+)
 from engine.dem.walls import cylinder_overlap, plane_overlap
+
+
+@njit
+def stirs(bodies, b, config):
+    """Can body b disturb a sleeper it can reach, under the configured wake rule?"""
+    if not is_moving(bodies, b):
+        return False
+    if config.sleep_wake == WAKE_EXACT or bodies.state[b] == BODY_FIXED:
+        return True
+    s2 = config.sleep_speed * config.sleep_speed
+    v = bodies.vel
+    w = bodies.omega
+    v2 = v[b, 0] * v[b, 0] + v[b, 1] * v[b, 1] + v[b, 2] * v[b, 2]
+    w2 = (w[b, 0] * w[b, 0] + w[b, 1] * w[b, 1] + w[b, 2] * w[b, 2]) * bodies.bound[b] ** 2
+    return v2 >= s2 or w2 >= s2
 
 
 @njit
@@ -67,9 +98,9 @@ def wake_pass(bodies, spheres, pairs, walls, n_pairs, config):
         a = s_body[pairs.i[k]]
         b = s_body[pairs.j[k]]
         # WAKING bodies are not moving yet: no spreading within one pass
-        if asleep[a] == ASLEEP and is_moving(bodies, b):
+        if asleep[a] == ASLEEP and stirs(bodies, b, config):
             asleep[a] = WAKING
-        if asleep[b] == ASLEEP and is_moving(bodies, a):
+        if asleep[b] == ASLEEP and stirs(bodies, a, config):
             asleep[b] = WAKING
     n_woken = 0
     for b in range(config.nb):
@@ -127,10 +158,10 @@ def sleep_pass(bodies, spheres, pairs, walls, n_pairs, config):
         for k in range(n_pairs):
             a = s_body[pairs.i[k]]
             b = s_body[pairs.j[k]]
-            if asleep[a] == CANDIDATE and is_moving(bodies, b):
+            if asleep[a] == CANDIDATE and stirs(bodies, b, config):
                 asleep[a] = AWAKE
                 changed = True
-            if asleep[b] == CANDIDATE and is_moving(bodies, a):
+            if asleep[b] == CANDIDATE and stirs(bodies, a, config):
                 asleep[b] = AWAKE
                 changed = True
     n_slept = 0

@@ -32,7 +32,7 @@ Model: the variant id of each sub-model slot (``materials.MODEL_TABLE``) and the
     option (epsd_damping_ratio).
 Config: dt, gravity (3 floats), skin, the used counts nb, ns, nw, and the sleep settings:
     sleep_speed (m/s, 0 = sleep off), sleep_time (s), sleep_check (steps between the passes
-    that put calm bodies to sleep).
+    that put calm bodies to sleep), sleep_wake (WAKE_EXACT / WAKE_SPEED).
 """
 
 from __future__ import annotations
@@ -57,12 +57,16 @@ Tables = namedtuple("Tables", ["e_star", "g_star", "beta", "mu_s", "mu_r", "k_co
 # one field per slot of materials.MODEL_TABLE, in its order, then the float option
 Model = namedtuple("Model", [*MODEL_CHOICES, "epsd_damping_ratio"])
 Config = namedtuple("Config", ["dt", "gravity", "skin", "nb", "ns", "nw", "sleep_speed",
-                               "sleep_time", "sleep_check"])
+                               "sleep_time", "sleep_check", "sleep_wake"])
 
 # body states
 BODY_INACTIVE, BODY_FREE, BODY_FIXED = 0, 1, 2
 # sleep states (Bodies.asleep)
 AWAKE, ASLEEP, WAKING, CANDIDATE = 0, 1, 2, 3
+# what wakes a sleeper (SleepSettings.wake; the id is the position): "exact" = any moving
+# partner; "speed" = only partners faster than the sleep speed (not exact, engine/dem/sleep.py)
+SLEEP_WAKE_RULES = ("exact", "speed")
+WAKE_EXACT, WAKE_SPEED = 0, 1
 # wall kinds
 WALL_PLANE, WALL_CYLINDER = 0, 1
 
