@@ -73,9 +73,10 @@ class StackingSettings:
     final_settle_cap: float = 2.0
     min_stage_time: float = 0.1  # s, a settle stage lasts at least this long
     # sleeping bodies (docs/engine.md): a nut calmer than sleep_speed for sleep_time is frozen
-    # until something moving comes within reach; 0 turns it off. 2 mm/s is a fifth of the
-    # settle criterion: such a nut moves 0.1 mm (1 % of its size) in the 0.05 s it must stay calm
-    sleep_speed: float = 0.002  # m/s
+    # until something moving comes within reach; 0 (the default) turns it off: on the 500-nut
+    # test the exact wake rule let at most 12 nuts sleep, and EDEM's raw type A torque keeps a
+    # resting bed chattering at 1-5 mm/s (docs/stacking.md). 2 mm/s is a sensible value to try
+    sleep_speed: float = 0.0  # m/s
     sleep_time: float = 0.05  # s
     template: str = "nut"
     # which measurement is the headline angle_deg: "silhouette" (default: the target 39.59 deg
