@@ -356,7 +356,7 @@ def _window_velocity(t: np.ndarray, z: np.ndarray, t_ref: float, estimator: str)
 
 
 def drop_test(model: BenchModel, plate: str = "steel", n: int = 20, seed: int = 0,
-              max_attempts: int | None = None) -> BenchResult:
+              max_attempts: int | None = None, height_m: float | None = None) -> BenchResult:
     """The restitution drop test: a nut falls from 200 mm onto a steel plate or a plate of
     glued nuts, filmed at 800 frames/s.
 
@@ -369,9 +369,16 @@ def drop_test(model: BenchModel, plate: str = "steel", n: int = 20, seed: int = 
     the after window) is more than ``tip_turn_deg`` off the vertical, when the nut does not
     rise, or when it strikes again within the after window. Drops are repeated until n are
     kept or ``max_attempts`` (default 10 n) were made; ``extra`` gives the kept fraction.
+    ``height_m`` (a condition) replaces the protocol's 200 mm.
     """
     if plate not in ("steel", "nut"):
         raise ParameterError("plate", "allowed: steel, nut")
+    conditions: dict[str, str | float] = {"plate": plate}
+    if height_m is not None:
+        if not 0.005 <= float(height_m) <= 2.0:
+            raise ParameterError("height_m", "allowed range [0.005, 2] m")
+        model = model.updated(protocol={**model.protocol, "drop_height_m": float(height_m)})
+        conditions["height_m"] = float(height_m)
     estimator = str(model.proto("drop_estimator"))
     if estimator not in ("lab", "corrected"):
         raise ParameterError("protocol.drop_estimator", "allowed: lab, corrected")
@@ -390,7 +397,7 @@ def drop_test(model: BenchModel, plate: str = "steel", n: int = 20, seed: int = 
         values.append(e)
         turns.append(turn)
     return BenchResult(
-        observable="drop.restitution", conditions={"plate": plate}, values=values,
+        observable="drop.restitution", conditions=conditions, values=values,
         extra={"attempts": attempts, "kept_fraction": len(values) / max(attempts, 1),
                "discarded": reasons, "estimator": estimator,
                "mean_turn_deg": float(np.mean(turns)) if turns else math.nan},

@@ -1,0 +1,1 @@
+"""Sim-to-real gap diagnosis: effect library, diagnosis, blind benchmark (docs/gap.md)."""
