@@ -1,0 +1,173 @@
+"""Blind check of the gap diagnosis on synthetic lab data whose effect is withheld.
+
+Per case, drawn from the seed: one effect of the library (or none) with a magnitude, and "true"
+contact parameters scattered about the nominal ones. The true model (nominal model + true
+parameters + effect) is simulated under every observation's conditions with seeds the
+diagnosis never uses, and the lab's noise is added: each mean gets N(0, sd / sqrt(n)) with the
+study's sd of that test and n = 20. ``diagnose`` then receives only those observation records
+and the nominal model: the case object (effect, magnitude, true parameters) stays in this
+module and is used for scoring alone.
+
+Scores: top-1 (the named effect, or "none" when the diagnosis detects nothing), the magnitude
+recovered, and the shrinkage of the held-out gap (RMS of standardised held-out residuals after
+/ before).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from engine.gap.diagnose import DiagnosisSettings, Observation, diagnose, evaluate
+from engine.gap.effects import EFFECTS
+from engine.params import STUDY_MEASURED
+from engine.scenes.bench import BenchModel, seeded
+
+__all__ = ["SUITES", "run_benchmark", "synthesise", "Case", "table_markdown"]
+
+# observation suites: (observable, conditions, lab sd). sds are the study's for each test
+# (section 2); extra conditions of a test take that test's sd.
+SUITES: dict[str, tuple[tuple[str, dict, float], ...]] = {
+    # steel-plate tests only: seconds per model evaluation
+    "steel": (
+        ("drop.restitution", {"plate": "steel"}, 0.022),
+        ("slide.tan_tilt", {"plate": "steel"}, 0.028),
+        ("roll.tan_tilt", {"plate": "steel", "laid": "thickness"}, 0.045),
+        ("roll.tan_tilt", {"plate": "steel", "laid": "width"}, 0.045),
+        ("drop.restitution", {"plate": "steel", "height_m": 0.05}, 0.022),
+    ),
+    # the study's six bench tests and the extra conditions
+    "bench": (
+        ("drop.restitution", {"plate": "steel"}, 0.022),
+        ("drop.restitution", {"plate": "nut"}, 0.034),
+        ("slide.tan_tilt", {"plate": "steel"}, 0.028),
+        ("slide.tan_tilt", {"plate": "nut"}, 0.048),
+        ("roll.tan_tilt", {"plate": "steel", "laid": "thickness"}, 0.045),
+        ("roll.tan_tilt", {"plate": "nut", "laid": "thickness"}, 0.061),
+        ("roll.tan_tilt", {"plate": "steel", "laid": "width"}, 0.045),
+        ("drop.restitution", {"plate": "steel", "height_m": 0.05}, 0.022),
+    ),
+    # the bench suite plus the stacking angle (quick preset): minutes per evaluation
+    "bench+stacking": (),
+}
+SUITES["bench+stacking"] = SUITES["bench"] + (("stacking.angle", {"preset": "quick"}, 0.535),)
+# in "steel" the steel-plate tests calibrate the steel-pair parameters; the rest are held out
+CALIBRATE = {
+    "steel": ("drop.restitution[plate=steel]", "slide.tan_tilt[plate=steel]",
+              "roll.tan_tilt[laid=thickness,plate=steel]"),
+}
+LAB_N = 20
+
+
+@dataclass
+class Case:
+    """What a benchmark case really is (never handed to the diagnosis)."""
+
+    index: int
+    effect: str | None
+    magnitude: float
+    parameters: dict[str, float]
+    seed: int
+    extra: dict = field(default_factory=dict)
+
+
+def _draw_case(i: int, seed: int, effect: str | None, rng: np.random.Generator,
+               scatter: float, calibrated: Sequence[str]) -> Case:
+    mag = 0.0
+    if effect is not None:
+        eff = EFFECTS[effect]
+        mag = 1.0 if eff.categorical else float(eff.reference * rng.uniform(0.6, 1.2))
+    params = dict(STUDY_MEASURED)
+    for p in calibrated:
+        params[p] = float(params[p] * (1.0 + scatter * rng.uniform(-1.0, 1.0)))
+    return Case(i, effect, mag, params, seeded(seed, "case", i))
+
+
+def synthesise(case: Case, suite: str, settings: DiagnosisSettings,
+               replicates_scale: int = 2) -> list[Observation]:
+    """Synthetic lab data of a case: the true model simulated (own seeds, more replicates)
+    and the lab's noise added to each mean."""
+    true_model = BenchModel(parameters=case.parameters)
+    if case.effect is not None:
+        true_model = EFFECTS[case.effect].apply(true_model, case.magnitude)
+    spec = SUITES[suite]
+    obs = [Observation(o, c, 0.0, sd, LAB_N) for o, c, sd in spec]
+    reps = {k: v * replicates_scale for k, v in settings.replicates.items()}
+    truth_settings = DiagnosisSettings(replicates=reps,
+                                       nut_plate_replicates=settings.nut_plate_replicates * 2)
+    sim = evaluate(true_model, obs, truth_settings, seed=case.seed + 7919)
+    rng = np.random.default_rng(seeded(case.seed, "lab noise"))
+    out = []
+    for o in obs:
+        mean = sim[o.key][0] + rng.standard_normal() * o.sd / math.sqrt(LAB_N)
+        out.append(Observation(o.observable, dict(o.conditions), float(mean), o.sd, LAB_N))
+    return out
+
+
+def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",
+                  effects: Sequence[str] | None = None, scatter: float = 0.08,
+                  settings: DiagnosisSettings | None = None,
+                  progress: Callable[[str, float], None] | None = None) -> dict:
+    """Run ``n_cases`` blind cases; the effects (plus "none") are dealt in a seeded random
+    order so that the first len(effects) + 1 cases cover each once."""
+    if suite not in SUITES:
+        raise ValueError(f"unknown suite {suite!r}; known: {', '.join(SUITES)}")
+    rng = np.random.default_rng(seeded(seed, "benchmark"))
+    pool: list[str | None] = [None, *(effects if effects is not None else list(EFFECTS))]
+    order = [pool[k] for k in rng.permutation(len(pool))]
+    settings = settings or DiagnosisSettings(calibrate=CALIBRATE.get(suite))
+    calibrated = ["nut-steel.restitution", "nut-steel.static_friction",
+                  "nut-steel.rolling_friction"]
+    if suite != "steel":
+        calibrated += ["nut-nut.restitution", "nut-nut.static_friction",
+                       "nut-nut.rolling_friction"]
+    rows = []
+    t0 = time.perf_counter()
+    for i in range(n_cases):
+        case = _draw_case(i, seed, order[i % len(order)], rng, scatter, calibrated)
+        w0 = time.perf_counter()
+        observations = synthesise(case, suite, settings)
+        # the diagnosis gets the observations and the nominal model, nothing of the case
+        case_settings = DiagnosisSettings(**{**settings.__dict__, "seed": seeded(seed, "d", i)})
+        report = diagnose(observations, BenchModel(parameters=dict(STUDY_MEASURED)),
+                          case_settings)
+        named = report["which"]["best"]
+        truth = case.effect
+        correct = named == truth
+        mag = report["which"]["magnitude"]
+        before = report["how_far"]["held_out_rms_before"]
+        after = report["how_far"]["held_out_rms_after"]
+        rows.append({
+            "case": i, "effect": truth or "none", "magnitude": case.magnitude,
+            "named": named or "none", "correct": bool(correct),
+            "magnitude_recovered": mag,
+            "held_out_rms_before": before, "held_out_rms_after": after,
+            "shrinkage": (after / before) if before and before > 0 else math.nan,
+            "verdict": report["which"]["verdict"], "wall_s": time.perf_counter() - w0,
+            "identifiable": [c["effect"] for c in report["which"]["candidates"]
+                             if c["identifiable"]],
+        })
+        if progress is not None:
+            progress(f"case {i}: {truth or 'none'} -> {named or 'none'}", (i + 1) / n_cases)
+    n_correct = sum(r["correct"] for r in rows)
+    return {"kind": "gap_benchmark", "suite": suite, "seed": seed, "n_cases": n_cases,
+            "top1_correct": n_correct, "cases": rows, "wall_s": time.perf_counter() - t0}
+
+
+def table_markdown(result: dict) -> str:
+    """The cases as a markdown table (benchmarks/README.md)."""
+    lines = ["| case | effect (magnitude) | named | correct | magnitude found | held-out RMS "
+             "before -> after | wall s |", "|---|---|---|---|---|---|---|"]
+    for r in result["cases"]:
+        mag = "" if r["magnitude_recovered"] is None else f"{r['magnitude_recovered']:.3g}"
+        lines.append(f"| {r['case']} | {r['effect']} ({r['magnitude']:.3g}) | {r['named']} | "
+                     f"{'yes' if r['correct'] else 'no'} | {mag} | "
+                     f"{r['held_out_rms_before']:.2f} -> {r['held_out_rms_after']:.2f} | "
+                     f"{r['wall_s']:.0f} |")
+    lines.append(f"\ntop-1 correct: {result['top1_correct']} of {result['n_cases']} "
+                 f"(suite `{result['suite']}`, seed {result['seed']})")
+    return "\n".join(lines)

@@ -1,0 +1,484 @@
+"""Diagnosis of a sim-to-real gap: where it lies, which unmodelled effect explains it, how far
+it shrinks once that effect is modelled (docs/gap.md).
+
+    obs = [Observation("slide.tan_tilt", {"plate": "steel"}, 0.58, 0.028, 20), ...]
+    report = diagnose(obs, BenchModel(parameters=STUDY_CALIBRATED))
+    print(report["which"]["verdict"])
+
+Method (every number from the simulator; a linear surrogate only chooses where to simulate):
+
+1. *where*: the model as given is simulated under each observation's conditions; every
+   residual is split into lab noise (sd / sqrt(n)), simulation seed noise (replicate sd /
+   sqrt(replicates), with a floor), surrogate error (known after step 3) and the remainder,
+   and standardised by the combined noise. The contact parameters are re-calibrated on the
+   calibration observables (finite-difference Jacobian with common random numbers, one
+   Gauss-Newton step, weak ridge toward the given values for directions the data do not fix)
+   and the result simulated: the bench-mapped parameters. Their difference from the given
+   ones is the parameter-space gap.
+2. *which* (cheap pass): each effect's signature = the change of every observable when the
+   effect is switched on at its reference magnitude at the calibrated point. With the effect
+   at magnitude a, the contact parameters are re-calibrated on the calibration observables
+   only (linearised), and the held-out error H(a) (RMS of standardised held-out residuals) is
+   minimised over a (closed form). Candidates are ranked by the leave-one-out held-out error
+   (each held-out observable predicted with a fitted without it), with an uncertainty from
+   seed noise (Monte Carlo over the simulations' standard errors) and a BIC-like evidence
+   score. An effect whose signature is below the noise on every held-out observable is
+   reported as not identifiable from these observations.
+3. *full re-calibration* of the leading candidates: the model with the effect at its fitted
+   magnitude and the re-calibrated parameters is simulated; the verified held-out error
+   (before / after) decides, and the surrogate error is the verified minus the predicted.
+   "No unmodelled effect detected" when the baseline's held-out residuals are consistent with
+   noise (chi-square p > 0.01) or no candidate beats the baseline by more than its noise.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from engine.gap.effects import EFFECTS, Effect
+from engine.params import PARAMETER_SPECS, ParameterError
+from engine.scenes.bench import BenchModel, observation_key, run_observable, seeded
+
+__all__ = ["Observation", "DiagnosisSettings", "diagnose", "STUDY_OBSERVATIONS",
+           "default_split", "evaluate"]
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One lab observable: mean, sd over n repeats, under stated conditions."""
+
+    observable: str
+    conditions: Mapping[str, object]
+    mean: float
+    sd: float
+    n: int
+    role: str = ""  # "calibration" / "held_out" / "" (the default split decides)
+
+    @property
+    def key(self) -> str:
+        return observation_key(self.observable, self.conditions)
+
+    @property
+    def se(self) -> float:
+        return self.sd / math.sqrt(max(self.n, 1))
+
+    def to_dict(self) -> dict:
+        return {"observable": self.observable, "conditions": dict(self.conditions),
+                "mean": self.mean, "sd": self.sd, "n": self.n, "role": self.role}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, object]) -> Observation:
+        try:
+            return cls(str(d["observable"]), dict(d.get("conditions") or {}),  # type: ignore
+                       float(d["mean"]), float(d["sd"]), int(d["n"]),  # type: ignore[arg-type]
+                       str(d.get("role", "") or ""))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ParameterError("observations", f"each needs observable, conditions, mean, "
+                                 f"sd, n: {exc}") from None
+
+
+# The study's bench measurements (study.md section 2, 20 repeats each); the stacking angle is
+# added by ``study_observations(with_stacking=True)``.
+STUDY_OBSERVATIONS: tuple[Observation, ...] = (
+    Observation("drop.restitution", {"plate": "steel"}, 0.32, 0.022, 20),
+    Observation("drop.restitution", {"plate": "nut"}, 0.38, 0.034, 20),
+    Observation("slide.tan_tilt", {"plate": "steel"}, 0.58, 0.028, 20),
+    Observation("slide.tan_tilt", {"plate": "nut"}, 0.73, 0.048, 20),
+    Observation("roll.tan_tilt", {"plate": "steel", "laid": "thickness"}, 0.46, 0.045, 20),
+    Observation("roll.tan_tilt", {"plate": "nut", "laid": "thickness"}, 0.53, 0.061, 20),
+)
+STUDY_STACKING = Observation("stacking.angle", {"preset": "paper"}, 39.59, 0.535, 20)
+
+# which contact parameter each bench observable maps to most directly
+PARAMETER_OF: dict[str, str] = {
+    "drop.restitution[plate=steel]": "nut-steel.restitution",
+    "drop.restitution[plate=nut]": "nut-nut.restitution",
+    "slide.tan_tilt[plate=steel]": "nut-steel.static_friction",
+    "slide.tan_tilt[plate=nut]": "nut-nut.static_friction",
+    "roll.tan_tilt[laid=thickness,plate=steel]": "nut-steel.rolling_friction",
+    "roll.tan_tilt[laid=thickness,plate=nut]": "nut-nut.rolling_friction",
+}
+FD_STEP = {"restitution": 0.04, "static_friction": 0.05, "rolling_friction": 0.05}
+
+
+def default_split(observations: Sequence[Observation]) -> tuple[list[str], list[str]]:
+    """Calibration = the observables that map one-to-one to a contact parameter (the lab's
+    own reading of each bench test); held out = every other observable and condition."""
+    cal, held = [], []
+    for o in observations:
+        role = o.role or ("calibration" if o.key in PARAMETER_OF else "held_out")
+        (cal if role == "calibration" else held).append(o.key)
+    return cal, held
+
+
+@dataclass
+class DiagnosisSettings:
+    """Budget and choices of a diagnosis."""
+
+    replicates: Mapping[str, int] = field(default_factory=lambda: {
+        "drop.restitution": 16, "slide.tan_tilt": 1, "roll.tan_tilt": 1, "bulk.density": 1,
+        "stacking.angle": 3})
+    nut_plate_replicates: int = 4  # bumpy plates scatter: more replicates there
+    # floor of the simulation's standard error per observable (deterministic tests return
+    # identical replicates; the floor stands for what the replicates cannot show)
+    sim_se_floor: Mapping[str, float] = field(default_factory=lambda: {
+        "drop.restitution": 0.003, "slide.tan_tilt": 0.003, "roll.tan_tilt": 0.003,
+        "bulk.density": 4.0, "stacking.angle": 1.0})
+    effects: Sequence[str] | None = None  # default: every registered effect
+    calibrate: Sequence[str] | None = None  # observation keys; default: default_split
+    parameters: Sequence[str] | None = None  # contact parameters re-calibrated
+    ridge: float = 0.05  # weight of the pull toward the given values (per FD step squared)
+    n_verify: int = 2  # leading candidates that get the full re-calibration
+    detect_chi2: float = 9.0  # held-out chi-square drop an effect must bring (3 sigma, 1 dof)
+    seed: int = 0
+    mc_draws: int = 300
+
+
+Progress = Callable[[str, float], None]
+
+
+def _replicates(settings: DiagnosisSettings, o: Observation) -> int:
+    n = int(settings.replicates.get(o.observable, 2))
+    if o.conditions.get("plate") == "nut" and o.observable != "drop.restitution":
+        n = max(n, settings.nut_plate_replicates)
+    return n
+
+
+def evaluate(model: BenchModel, observations: Sequence[Observation],
+             settings: DiagnosisSettings, seed: int,
+             only: set[str] | None = None) -> dict[str, tuple[float, float]]:
+    """Simulate each observation's test: key -> (mean, standard error), same seeds for every
+    model (common random numbers, so differences between models are not seed noise)."""
+    out = {}
+    for o in observations:
+        if only is not None and o.observable not in only:
+            continue
+        n = _replicates(settings, o)
+        r = run_observable(model, o.observable, o.conditions, n, seeded(seed, o.key))
+        floor = float(settings.sim_se_floor.get(o.observable, 0.003))
+        se = r.sd / math.sqrt(r.n) if r.n > 1 and math.isfinite(r.sd) else 0.0
+        out[o.key] = (r.mean, max(se, floor))
+    return out
+
+
+def _arr(d: Mapping[str, tuple[float, float]], keys: Sequence[str], i: int) -> np.ndarray:
+    return np.array([d[k][i] for k in keys], dtype=float)
+
+
+def _solve_recal(J: np.ndarray, r: np.ndarray, w: np.ndarray, ridge: np.ndarray) -> np.ndarray:
+    """delta minimising sum w (r - J delta)^2 + sum ridge delta^2 (weighted least squares)."""
+    A = J.T @ (w[:, None] * J) + np.diag(ridge)
+    return np.linalg.solve(A, J.T @ (w * r))
+
+
+def diagnose(observations: Sequence[Observation], model: BenchModel,
+             settings: DiagnosisSettings | None = None,
+             progress: Progress | None = None) -> dict:
+    """Diagnose the gap between ``observations`` and ``model``; a JSON-serialisable report.
+
+    The diagnosis sees only the observations and the model as given (nothing else about how
+    the observations were made).
+    """
+    settings = settings or DiagnosisSettings()
+    t_start = time.perf_counter()
+    obs = list(observations)
+    if not obs:
+        raise ParameterError("observations", "at least one observation is needed")
+    keys = [o.key for o in obs]
+    if len(set(keys)) != len(keys):
+        raise ParameterError("observations", "each observable and condition set once")
+    by_key = {o.key: o for o in obs}
+    if settings.calibrate is not None:
+        cal = [k for k in keys if k in set(settings.calibrate)]
+        held = [k for k in keys if k not in set(settings.calibrate)]
+    else:
+        cal, held = default_split(obs)
+    if not cal:
+        raise ParameterError("calibrate", "no calibration observables")
+    params = list(settings.parameters) if settings.parameters is not None else \
+        [PARAMETER_OF[k] for k in cal if k in PARAMETER_OF]
+    for p in params:
+        if p not in PARAMETER_SPECS:
+            raise ParameterError("parameters", f"unknown parameter {p!r}")
+    effect_names = list(settings.effects) if settings.effects is not None else list(EFFECTS)
+    for e in effect_names:
+        if e not in EFFECTS:
+            raise ParameterError("effects", f"unknown effect {e!r}; known: "
+                                 + ", ".join(EFFECTS))
+    n_steps = 3 + len(params) + len(effect_names) + settings.n_verify
+    done = [0]
+
+    def tick(what: str) -> None:
+        done[0] += 1
+        if progress is not None:
+            progress(what, min(done[0] / n_steps, 1.0))
+
+    seed = settings.seed
+    y = np.array([by_key[k].mean for k in keys])
+    lab_se = np.array([by_key[k].se for k in keys])
+    idx = {k: i for i, k in enumerate(keys)}
+    ic, ih = np.array([idx[k] for k in cal]), np.array([idx[k] for k in held], dtype=int)
+    given = model.resolved_parameters()
+
+    # ---- 1. where: the model as given
+    base = evaluate(model, obs, settings, seed)
+    s_given, se_given = _arr(base, keys, 0), _arr(base, keys, 1)
+    tick("model as given")
+
+    # Jacobian at the given point (common random numbers)
+    J = np.zeros((len(keys), len(params)))
+    steps = []
+    for j, p in enumerate(params):
+        h = FD_STEP[p.split(".")[1]]
+        lo, hi = PARAMETER_SPECS[p].low, PARAMETER_SPECS[p].high
+        if given[p] + h > hi:
+            h = -h
+        h = h if lo <= given[p] + h <= hi else -h
+        steps.append(h)
+        d = evaluate(model.updated(parameters={p: given[p] + h}), obs, settings, seed)
+        J[:, j] = (_arr(d, keys, 0) - s_given) / h
+        tick(f"sensitivity to {p}")
+    steps_a = np.abs(np.array(steps))
+    sigma2 = lab_se**2 + se_given**2
+    w = 1.0 / sigma2
+    ridge = settings.ridge / steps_a**2 if params else np.zeros(0)
+
+    def recal(shift: np.ndarray) -> np.ndarray:
+        """Parameter change re-calibrating on the calibration observables, given an
+        observable shift ``shift`` added to the given model's simulation."""
+        if not params:
+            return np.zeros(0)
+        r = (y - s_given - shift)[ic]
+        return _solve_recal(J[ic], r, w[ic], ridge)
+
+    def clip_params(delta: np.ndarray) -> dict[str, float]:
+        out = {}
+        for p, dv in zip(params, delta, strict=True):
+            spec = PARAMETER_SPECS[p]
+            out[p] = float(min(max(given[p] + dv, spec.low), spec.high))
+        return out
+
+    delta0 = recal(np.zeros(len(keys)))
+    theta0 = clip_params(delta0)
+    model0 = model.updated(parameters=theta0)
+    verified0 = evaluate(model0, obs, settings, seed)
+    s0, se0 = _arr(verified0, keys, 0), _arr(verified0, keys, 1)
+    tick("re-calibrated baseline")
+    pred0 = s_given + J @ delta0
+    surrogate0 = s0 - pred0
+    sig0 = np.sqrt(lab_se**2 + se0**2)
+    z_given = (y - s_given) / np.sqrt(lab_se**2 + se_given**2)
+    z0 = (y - s0) / sig0
+    cov = np.linalg.inv(J[ic].T @ (w[ic, None] * J[ic]) + np.diag(ridge)) if params else \
+        np.zeros((0, 0))
+
+    def rms(z: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(z**2))) if z.size else math.nan
+
+    where = {
+        "observables": [
+            {"key": k, "role": "calibration" if k in cal else "held_out",
+             "observed": float(y[i]), "lab_se": float(lab_se[i]),
+             "simulated_given": float(s_given[i]), "sim_se_given": float(se_given[i]),
+             "z_given": float(z_given[i]),
+             "simulated_recalibrated": float(s0[i]), "sim_se": float(se0[i]),
+             "surrogate_error": float(surrogate0[i]), "z_recalibrated": float(z0[i])}
+            for k, i in idx.items()],
+        "gap_split_given": _split(y - s_given, lab_se, se_given, np.zeros(len(keys))),
+        "gap_split_held_out": _split((y - s0)[ih], lab_se[ih], se0[ih], surrogate0[ih]),
+        "parameter_gap": [
+            {"parameter": p, "given": given[p], "bench_mapped": theta0[p],
+             "se": float(math.sqrt(max(cov[j, j], 0.0))), "gap": theta0[p] - given[p]}
+            for j, p in enumerate(params)],
+        "held_out_rms_given": rms(z_given[ih]),
+        "held_out_rms_recalibrated": rms(z0[ih]),
+    }
+
+    # ---- 2. which: signatures at the point as given (the calibrated point)
+    candidates = []
+    rng = np.random.default_rng(seeded(seed, "mc"))
+    chi2_base = float(np.sum(z0[ih] ** 2))
+    for name in effect_names:
+        eff: Effect = EFFECTS[name]
+        reach = {o.observable for o in obs} & set(eff.reaches)
+        S = np.zeros(len(keys))
+        S_se = np.zeros(len(keys))
+        if reach:
+            d = evaluate(eff.apply(model, eff.reference), obs, settings, seed, only=reach)
+            for k, (m, se) in d.items():
+                S[idx[k]] = (m - base[k][0]) / eff.reference
+                S_se[idx[k]] = math.hypot(se, base[k][1]) / eff.reference
+        tick(f"signature of {name}")
+        cand = _fit_candidate(eff, S, S_se, y, s_given, se_given, lab_se, J, w, ridge, ic, ih,
+                              params, settings, rng)
+        cand["parameters"] = {p: given[p] + cand["parameter_change"][p] for p in params}
+        pred_vector = cand.pop("predicted_vector")
+        cand["predicted"] = {k: float(pred_vector[i]) for k, i in idx.items()}
+        cand["signature"] = {k: float(S[i]) for k, i in idx.items()}
+        # what re-calibration cannot absorb: the signature minus the parameter change that
+        # re-calibrating on the calibration observables would make for it
+        g = S - (J @ recal_fn_generic(J, S, w, ridge, ic, params) if params else 0.0)
+        shift, shift_se = np.abs(g) * eff.reference, S_se * eff.reference
+        cand["unabsorbed_signature"] = {k: float(g[i] * eff.reference) for k, i in idx.items()}
+        cand["identifiable"] = bool(ih.size and np.any(
+            (shift[ih] > 2.0 * lab_se[ih]) & (shift[ih] > 3.0 * shift_se[ih])))
+        candidates.append(cand)
+    candidates.sort(key=lambda c: (not c["identifiable"], c["loo_rms"]))
+
+    # ---- 3. full re-calibration of the leading candidates
+    verified = []
+    for cand in [c for c in candidates if c["identifiable"]][: settings.n_verify]:
+        eff = EFFECTS[cand["effect"]]
+        a = cand["magnitude"]
+        theta = clip_params(np.array([cand["parameters"][p] - given[p] for p in params]))
+        m_eff = eff.apply(model.updated(parameters=theta), a)
+        v = evaluate(m_eff, obs, settings, seed)
+        sv, sev = _arr(v, keys, 0), _arr(v, keys, 1)
+        zv = (y - sv) / np.sqrt(lab_se**2 + sev**2)
+        cand["verified"] = {
+            "held_out_rms": rms(zv[ih]), "calibration_rms": rms(zv[ic]),
+            "z": {k: float(zv[i]) for k, i in idx.items()},
+            "simulated": {k: float(sv[i]) for k, i in idx.items()},
+            "surrogate_error": {k: float(sv[i] - cand["predicted"][k]) for k, i in idx.items()},
+            "parameters": theta,
+        }
+        verified.append(cand)
+        tick(f"full re-calibration with {eff.name}")
+
+    base_rms = rms(z0[ih])
+    n_h = int(ih.size)
+    p_base = _chi2_sf(chi2_base, n_h) if n_h else 1.0
+    verdict, best = "no unmodelled effect detected", None
+    ranked = sorted(verified, key=lambda c: c["verified"]["held_out_rms"])
+    if n_h == 0:
+        verdict = "no held-out observables: nothing to attribute"
+    elif p_base > 0.01:
+        verdict = ("no unmodelled effect detected: the held-out residuals of the re-calibrated "
+                   f"model are consistent with noise (chi2 {chi2_base:.1f}, {n_h} dof, "
+                   f"p {p_base:.2g})")
+    elif ranked:
+        top = ranked[0]
+        gain = chi2_base - n_h * top["verified"]["held_out_rms"] ** 2
+        if gain > settings.detect_chi2 and top["verified"]["held_out_rms"] < base_rms - \
+                2.0 * top["loo_rms_sd"]:
+            best = top
+            unit = EFFECTS[top["effect"]].unit
+            verdict = (f"{top['effect']} at magnitude {top['magnitude']:.3g} ({unit}): "
+                       f"held-out RMS {base_rms:.2f} -> {top['verified']['held_out_rms']:.2f}")
+        else:
+            verdict = ("no unmodelled effect detected among the candidates: the gap "
+                       f"(held-out RMS {base_rms:.2f}, p {p_base:.2g}) is not explained by any "
+                       "of them beyond noise")
+    else:
+        verdict = ("gap not explained: no candidate is identifiable from these observations "
+                   f"(held-out RMS {base_rms:.2f}, p {p_base:.2g})")
+    report = {
+        "kind": "gap_diagnosis",
+        "observations": [o.to_dict() for o in obs],
+        "calibration": cal, "held_out": held, "parameters": params,
+        "model": model.to_dict(),
+        "where": where,
+        "which": {"verdict": verdict, "best": best["effect"] if best else None,
+                  "magnitude": best["magnitude"] if best else None,
+                  "baseline_held_out_chi2": chi2_base, "baseline_p": p_base,
+                  "candidates": candidates},
+        "how_far": {
+            "held_out_rms_before": base_rms,
+            "held_out_rms_after": best["verified"]["held_out_rms"] if best else base_rms,
+            "parameter_gap_before": {p: theta0[p] - given[p] for p in params},
+            "parameter_gap_after": ({p: best["verified"]["parameters"][p] - given[p]
+                                     for p in params} if best else None),
+        },
+        "settings": {"replicates": dict(settings.replicates), "seed": settings.seed,
+                     "effects": effect_names, "ridge": settings.ridge},
+        "wall_s": time.perf_counter() - t_start,
+    }
+    return report
+
+
+def _fit_candidate(eff: Effect, S, S_se, y, s0, se0, lab_se, J, w, ridge, ic, ih, params,
+                   settings: DiagnosisSettings, rng) -> dict:
+    """Magnitude minimising the held-out error with parameters re-calibrated on the
+    calibration observables (all linear around the re-calibrated baseline)."""
+    sig = np.sqrt(lab_se**2 + se0**2)
+    lo, hi = eff.bounds
+
+    def held_z(a: float, S_: np.ndarray, y_: np.ndarray, s_: np.ndarray) -> np.ndarray:
+        d = recal_fn_generic(J, y_ - s_ - a * S_, w, ridge, ic, params)
+        pred = s_ + a * S_ + (J @ d if params else 0.0)
+        return (y_ - pred) / sig
+
+    def best_a(S_, y_, s_, rows) -> float:
+        # z(a) is affine in a: z = z0 - a g; minimise sum over rows
+        z_0 = held_z(0.0, S_, y_, s_)
+        g = z_0 - held_z(1.0, S_, y_, s_)
+        gg = float(np.sum(g[rows] ** 2))
+        if gg <= 0:
+            return 0.0
+        return float(min(max(np.sum(z_0[rows] * g[rows]) / gg, lo), hi))
+
+    a_hat = best_a(S, y, s0, ih)
+    z_fit = held_z(a_hat, S, y, s0)
+    # leave-one-out over the held-out observables
+    loo = []
+    for j in ih:
+        rows = ih[ih != j]
+        a_j = best_a(S, y, s0, rows) if rows.size else a_hat
+        loo.append(held_z(a_j, S, y, s0)[j])
+    loo_rms = float(np.sqrt(np.mean(np.square(loo)))) if loo else math.nan
+    # seed-noise uncertainty: redraw the simulated baseline and signature within their se
+    draws_rms, draws_a = [], []
+    for _ in range(settings.mc_draws):
+        s_d = s0 + rng.standard_normal(s0.size) * se0
+        S_d = S + rng.standard_normal(S.size) * S_se
+        a_d = best_a(S_d, y, s_d, ih)
+        draws_a.append(a_d)
+        draws_rms.append(float(np.sqrt(np.mean(held_z(a_d, S_d, y, s_d)[ih] ** 2))))
+    d = recal_fn_generic(J, y - s0 - a_hat * S, w, ridge, ic, params)
+    theta0_delta = dict(zip(params, d.tolist(), strict=True))
+    n_h = int(ih.size)
+    chi2 = float(np.sum(z_fit[ih] ** 2))
+    pred = s0 + a_hat * S + (J @ d if params else 0.0)
+    return {
+        "effect": eff.name, "magnitude": a_hat, "unit": eff.unit,
+        "magnitude_sd": float(np.std(draws_a)),
+        "held_out_rms": float(np.sqrt(np.mean(z_fit[ih] ** 2))) if n_h else math.nan,
+        "loo_rms": loo_rms, "loo_rms_sd": float(np.std(draws_rms)),
+        "evidence_bic": -0.5 * chi2 - 0.5 * math.log(max(n_h, 1)),
+        "parameter_change": theta0_delta,
+        "predicted_vector": pred.tolist(),
+    }
+
+
+def recal_fn_generic(J, r, w, ridge, ic, params) -> np.ndarray:
+    if not params:
+        return np.zeros(0)
+    return _solve_recal(J[ic], r[ic], w[ic], ridge)
+
+
+def _split(resid: np.ndarray, lab_se: np.ndarray, sim_se: np.ndarray,
+           surrogate: np.ndarray) -> dict:
+    """Mean square gap split into lab noise, seed noise, surrogate error and the remainder
+    (in units of the observables' own scales: each term divided by the combined noise)."""
+    if resid.size == 0:
+        return {}
+    sig2 = lab_se**2 + sim_se**2
+    total = float(np.mean(resid**2 / sig2))
+    lab = float(np.mean(lab_se**2 / sig2))
+    sim = float(np.mean(sim_se**2 / sig2))
+    sur = float(np.mean(surrogate**2 / sig2))
+    return {"total": total, "lab_noise": lab, "sim_seed_noise": sim, "surrogate": sur,
+            "remainder": max(0.0, total - lab - sim - sur),
+            "note": "mean over observables of (residual / combined noise)^2; noise alone "
+                    "gives lab + seed = 1 on average"}
+
+
+def _chi2_sf(x: float, k: int) -> float:
+    from scipy.stats import chi2
+
+    return float(chi2.sf(x, k))
