@@ -16,6 +16,7 @@ from service.errors import install_handlers
 from service.routers import (
     analysis,
     calibrations,
+    gap,
     jobs,
     parameter_sets,
     simulations,
@@ -60,7 +61,8 @@ def create_app(settings: Settings | None = None, coordinator: bool = True) -> Fa
     app.state.db = db
     install_handlers(app)
     v1 = APIRouter(prefix="/v1")
-    for module in (system, parameter_sets, simulations, jobs, studies, calibrations, analysis):
+    for module in (system, parameter_sets, simulations, jobs, studies, calibrations, analysis,
+                   gap):
         v1.include_router(module.router)
     app.include_router(v1)
     return app

@@ -15,6 +15,7 @@ _COMMAND_MODULES = (
     "engine.scenes.cli",  # simulate, scene run
     "engine.doe.cli",  # design, analyse
     "service.commands",  # serve, worker, calibrate, and the client commands
+    "service.gap_cmd",  # gap diagnose, gap benchmark, gap effects
 )
 
 

@@ -285,6 +285,17 @@ class Client:
     def retry_study(self, study_id: int) -> ss.StudyPublic:
         return self._post(f"/studies/{study_id}/retry", ss.StudyPublic)
 
+    # -- gap diagnoses ---------------------------------------------------------------------
+    def create_gap_diagnosis(self, body: Mapping[str, Any],
+                             timeout: float = 1800.0) -> dict[str, Any]:
+        """Run a sim-to-real gap diagnosis (synchronous, minutes; docs/gap.md); returns
+        ``{"id", "report"}``."""
+        r = self.request("POST", "/gap-diagnoses", json=dict(body), timeout=timeout)
+        return dict(r.json())
+
+    def get_gap_diagnosis(self, diagnosis_id: str) -> dict[str, Any]:
+        return dict(self.request("GET", f"/gap-diagnoses/{diagnosis_id}").json())
+
     def wait_study(self, study_id: int, progress: bool = True, timeout: float | None = None,
                    poll: float = 1.0) -> ss.StudyPublic:
         """Block until every run of the study finished (a tqdm bar meanwhile)."""

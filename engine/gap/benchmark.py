@@ -40,6 +40,13 @@ SUITES: dict[str, tuple[tuple[str, dict, float], ...]] = {
         ("roll.tan_tilt", {"plate": "steel", "laid": "width"}, 0.045),
         ("drop.restitution", {"plate": "steel", "height_m": 0.05}, 0.022),
     ),
+    # the smallest useful suite (tests): the nut rolled on steel laid flat and on its edge,
+    # and the drop on steel
+    "tiny": (
+        ("drop.restitution", {"plate": "steel"}, 0.022),
+        ("roll.tan_tilt", {"plate": "steel", "laid": "thickness"}, 0.045),
+        ("roll.tan_tilt", {"plate": "steel", "laid": "width"}, 0.045),
+    ),
     # the study's six bench tests and the extra conditions
     "bench": (
         ("drop.restitution", {"plate": "steel"}, 0.022),
@@ -57,6 +64,7 @@ SUITES: dict[str, tuple[tuple[str, dict, float], ...]] = {
 SUITES["bench+stacking"] = SUITES["bench"] + (("stacking.angle", {"preset": "quick"}, 0.535),)
 # in "steel" the steel-plate tests calibrate the steel-pair parameters; the rest are held out
 CALIBRATE = {
+    "tiny": ("drop.restitution[plate=steel]", "roll.tan_tilt[laid=thickness,plate=steel]"),
     "steel": ("drop.restitution[plate=steel]", "slide.tan_tilt[plate=steel]",
               "roll.tan_tilt[laid=thickness,plate=steel]"),
 }
@@ -122,7 +130,9 @@ def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",
     settings = settings or DiagnosisSettings(calibrate=CALIBRATE.get(suite))
     calibrated = ["nut-steel.restitution", "nut-steel.static_friction",
                   "nut-steel.rolling_friction"]
-    if suite != "steel":
+    if suite == "tiny":
+        calibrated = ["nut-steel.restitution", "nut-steel.rolling_friction"]
+    elif suite != "steel":
         calibrated += ["nut-nut.restitution", "nut-nut.static_friction",
                        "nut-nut.rolling_friction"]
     rows = []

@@ -325,6 +325,12 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         g = S - (J @ recal_fn_generic(J, S, w, ridge, ic, params) if params else 0.0)
         shift, shift_se = np.abs(g) * eff.reference, S_se * eff.reference
         cand["unabsorbed_signature"] = {k: float(g[i] * eff.reference) for k, i in idx.items()}
+        # smallest magnitude each held-out observable detects at this budget: a shift of
+        # twice its noise (lab and the signature's seed noise), after re-calibration
+        noise = np.sqrt(lab_se**2 + shift_se**2)
+        cand["smallest_detectable"] = {
+            keys[i]: (float(2.0 * noise[i] / abs(g[i])) if abs(g[i]) > 0 else None)
+            for i in ih}
         cand["identifiable"] = bool(ih.size and np.any(
             (shift[ih] > 2.0 * lab_se[ih]) & (shift[ih] > 3.0 * shift_se[ih])))
         candidates.append(cand)
@@ -349,6 +355,41 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         }
         verified.append(cand)
         tick(f"full re-calibration with {eff.name}")
+
+    # the leading candidate's magnitude refined once: its signature re-taken as the secant
+    # from the simulation just made (effects are not linear in their magnitude), re-fitted and
+    # simulated again; kept when the held-out error does not grow
+    if verified and params is not None:
+        top = min(verified, key=lambda c: c["verified"]["held_out_rms"])
+        eff = EFFECTS[top["effect"]]
+        a = top["magnitude"]
+        if not eff.categorical and a > 0:
+            theta = top["verified"]["parameters"]
+            dth = np.array([theta[p] - given[p] for p in params])
+            sv = np.array([top["verified"]["simulated"][k] for k in keys])
+            S2 = (sv - s_given - (J @ dth if params else 0.0)) / a
+            S2_se = np.sqrt(se_given**2 * 2) / a
+            refit = _fit_candidate(eff, S2, S2_se, y, s_given, se_given, lab_se, J, w, ridge,
+                                   ic, ih, params, settings, rng)
+            a2 = refit["magnitude"]
+            if abs(a2 - a) > 0.1 * a:
+                theta2 = clip_params(np.array([refit["parameter_change"][p] for p in params]))
+                v = evaluate(eff.apply(model.updated(parameters=theta2), a2), obs, settings,
+                             seed)
+                sv2, sev2 = _arr(v, keys, 0), _arr(v, keys, 1)
+                zv2 = (y - sv2) / np.sqrt(lab_se**2 + sev2**2)
+                if rms(zv2[ih]) <= top["verified"]["held_out_rms"]:
+                    top["refined_from"] = a
+                    top["magnitude"] = a2
+                    top["magnitude_sd"] = refit["magnitude_sd"]
+                    top["parameters"] = theta2
+                    top["verified"] = {
+                        "held_out_rms": rms(zv2[ih]), "calibration_rms": rms(zv2[ic]),
+                        "z": {k: float(zv2[i]) for k, i in idx.items()},
+                        "simulated": {k: float(sv2[i]) for k, i in idx.items()},
+                        "surrogate_error": {k: float(sv2[i] - sv[i]) for k, i in idx.items()},
+                        "parameters": theta2,
+                    }
 
     base_rms = rms(z0[ih])
     n_h = int(ih.size)

@@ -489,7 +489,7 @@ def _tilt_until_motion(sim: Simulation, body: int, model: BenchModel) -> tuple[f
     time in rad, details). nan when it has not moved by ``tilt_max_deg``.
 
     Cost: below the onset nothing moves, so the tilt first runs 8 times faster with a copy of
-    the scene kept every 2 deg; once motion is seen, the copy from at least 4 deg before it is
+    the scene kept every 1 deg; once motion is seen, the copy from at least 2 deg before it is
     taken up and raised at the protocol's rate from there. The onset reported is always that
     of the protocol-rate tilt (a specimen at rest carries no memory of how fast it was tilted
     beyond its contacts' elastic state, which the copy keeps).
@@ -503,7 +503,7 @@ def _tilt_until_motion(sim: Simulation, body: int, model: BenchModel) -> tuple[f
     fast, _ = _ramp(sim, body, model, theta0, theta_max, 8.0 * rate, snapshots)
     if not math.isfinite(fast):
         return math.nan, {"moved": False}
-    start = max((s for s in snapshots if s[0] <= fast - math.radians(4.0)),
+    start = max((s for s in snapshots if s[0] <= fast - math.radians(2.0)),
                 key=lambda s: s[0], default=snapshots[0])
     slow_sim = start[1]
     onset, info = _ramp(slow_sim, body, model, start[0], theta_max, rate, None)
@@ -517,12 +517,13 @@ def _ramp(sim: Simulation, body: int, model: BenchModel, theta: float, theta_max
 
     v_slip = float(model.proto("slip_speed"))
     d_confirm = float(model.proto("slip_confirm_m"))
-    chunk = max(1, int(round(0.0005 / sim.dt)))  # gravity turned every 0.5 ms
+    # gravity turned every 2 ms (0.004 deg at 2 deg/s; each run call has a fixed cost)
+    chunk = max(1, int(round(0.002 / sim.dt)))
     x0 = float(sim.b_pos[body, 0])
     q0 = sim.b_quat[body].copy()
     onset = math.nan
     was_slow = True
-    next_snap = theta + math.radians(2.0)
+    next_snap = theta + math.radians(1.0)
     while theta < theta_max:
         sim.gravity[:] = (G * math.sin(theta), 0.0, -G * math.cos(theta))
         sim.run(chunk)
@@ -536,7 +537,7 @@ def _ramp(sim: Simulation, body: int, model: BenchModel, theta: float, theta_max
             break
         if snapshots is not None and theta >= next_snap and was_slow:
             snapshots.append((theta, copy.deepcopy(sim)))
-            next_snap = theta + math.radians(2.0)
+            next_snap = theta + math.radians(1.0)
     else:
         return math.nan, {"moved": False}
     sim.refresh()

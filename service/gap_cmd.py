@@ -1,0 +1,119 @@
+"""``demcal gap``: sim-to-real gap diagnosis and its blind benchmark (docs/gap.md).
+
+    demcal gap effects                          # the effect library
+    demcal gap diagnose OBS.json --out report.json --plots plots/
+    demcal gap diagnose --study [--with-stacking] [--parameter-set study-measured]
+    demcal gap benchmark --cases 8 --seed 1 [--suite steel] [--out bench.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    gap = sub.add_parser("gap", help="sim-to-real gap diagnosis (bench tests, effects)")
+    gsub = gap.add_subparsers(dest="gap_command", metavar="GAP_COMMAND")
+
+    p = gsub.add_parser("effects", help="list the effect library")
+    p.set_defaults(func=_effects)
+
+    p = gsub.add_parser("diagnose", help="diagnose observations against a model")
+    p.add_argument("request", nargs="?", help="request JSON (observations, model, split)")
+    p.add_argument("--study", action="store_true",
+                   help="the study's own bench measurements against a built-in set")
+    p.add_argument("--with-stacking", action="store_true",
+                   help="with --study: hold out the lab's 39.59 deg (slow: stacking runs)")
+    p.add_argument("--parameter-set", default="study-calibrated",
+                   help="with --study: the model's parameters (study-calibrated)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--out", help="write the report JSON here (default stdout)")
+    p.add_argument("--plots", help="write the plots into this folder")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.set_defaults(func=_diagnose)
+
+    p = gsub.add_parser("benchmark", help="blind check on synthetic data with hidden effects")
+    p.add_argument("--cases", type=int, default=8)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--suite", default="steel", help="observation suite: steel, bench, "
+                   "bench+stacking")
+    p.add_argument("--effects", help="comma-separated subset of the library")
+    p.add_argument("--out", help="write the benchmark JSON here")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_benchmark)
+    gap.set_defaults(func=lambda args: (gap.print_help(), 2)[1])
+
+
+def _progress(quiet: bool):
+    if quiet:
+        return None
+
+    def report(what: str, fraction: float) -> None:
+        print(f"[{fraction * 100:5.1f} %] {what}", file=sys.stderr, flush=True)
+
+    return report
+
+
+def _effects(args: argparse.Namespace) -> int:
+    from engine.gap.effects import EFFECTS
+
+    for e in EFFECTS.values():
+        print(f"{e.name:14s} reference {e.reference:g} ({e.unit}); reaches "
+              f"{', '.join(sorted(e.reaches))}\n    {e.description}")
+    return 0
+
+
+def _diagnose(args: argparse.Namespace) -> int:
+    from engine.gap.report import plot_report, run_request, study_request, summary_text
+    from engine.params import ParameterError
+
+    if args.study == bool(args.request):
+        print("demcal gap diagnose: error: give a request file or --study", file=sys.stderr)
+        return 2
+    if args.study:
+        req = study_request(args.with_stacking, args.parameter_set)
+    else:
+        try:
+            req = json.loads(Path(args.request).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            print(f"demcal gap diagnose: error: {exc}", file=sys.stderr)
+            return 2
+    if args.seed is not None:
+        req["seed"] = args.seed
+    try:
+        report = run_request(req, progress=_progress(args.quiet))
+    except ParameterError as exc:
+        print(f"demcal gap diagnose: error: {exc}", file=sys.stderr)
+        return 2
+    if args.plots:
+        report["plots"] = plot_report(report, args.plots)
+    text = json.dumps(report, indent=1, default=float)
+    if args.out:
+        Path(args.out).write_text(text)
+        print(summary_text(report))
+    else:
+        print(text)
+        print(summary_text(report), file=sys.stderr)
+    return 0
+
+
+def _benchmark(args: argparse.Namespace) -> int:
+    from engine.gap.benchmark import SUITES, run_benchmark, table_markdown
+
+    if args.suite not in SUITES:
+        print(f"demcal gap benchmark: error: unknown suite {args.suite!r}; known: "
+              + ", ".join(SUITES), file=sys.stderr)
+        return 2
+    if not 1 <= args.cases <= 100:
+        print("demcal gap benchmark: error: --cases in [1, 100]", file=sys.stderr)
+        return 2
+    effects = args.effects.split(",") if args.effects else None
+    result = run_benchmark(args.cases, args.seed, args.suite, effects=effects,
+                           progress=_progress(args.quiet))
+    if args.out:
+        Path(args.out).write_text(json.dumps(result, indent=1, default=float))
+    print(table_markdown(result))
+    return 0

@@ -1,0 +1,75 @@
+"""The gap layer: effects are real model changes, the diagnosis finds a withheld effect."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from engine.gap.benchmark import CALIBRATE, run_benchmark
+from engine.gap.diagnose import DiagnosisSettings, Observation
+from engine.gap.effects import EFFECTS, Effect, flattened_spheres, register_effect
+from engine.params import STUDY_MEASURED
+from engine.scenes.bench import BenchModel, _extent
+
+
+def test_flattened_clump_has_the_measured_cross_section_and_is_not_axisymmetric():
+    model = EFFECTS["flattened"].apply(BenchModel(parameters=STUDY_MEASURED), 1.0)
+    tpl = model.template()
+    assert tpl.n_spheres == 14
+    # body axes: x long, y width, z thickness (principal moments I1 < I2 < I3)
+    assert _extent(tpl, 0) * 1e3 == pytest.approx(24.8, abs=0.01)
+    assert _extent(tpl, 1) * 1e3 == pytest.approx(15.1, abs=0.01)
+    assert _extent(tpl, 2) * 1e3 == pytest.approx(12.8, abs=0.01)
+    i1, i2, i3 = tpl.inertia_unit_density
+    assert i2 < i3 * 0.97  # no longer axisymmetric
+    # magnitude 0 is the study's clump
+    assert len(flattened_spheres(0.0)) == 7
+
+
+def test_effects_are_off_at_zero_and_change_the_model_otherwise():
+    base = BenchModel(parameters=STUDY_MEASURED)
+    for name, eff in EFFECTS.items():
+        assert eff.apply(base, 0.0) is base, name
+        changed = eff.apply(base)
+        assert changed.to_dict() != base.to_dict(), name
+
+
+def test_users_can_register_an_effect():
+    eff = Effect("heavier_nut", "denser nuts", "kg/m3", 50.0, (0.0, 500.0),
+                 lambda m, a: m.updated(parameters={
+                     "nut.density": m.resolved_parameters()["nut.density"] + a}))
+    register_effect(eff)
+    try:
+        with pytest.raises(ValueError):
+            register_effect(eff)
+        m = EFFECTS["heavier_nut"].apply(BenchModel(parameters=STUDY_MEASURED))
+        assert m.resolved_parameters()["nut.density"] == pytest.approx(925.4)
+    finally:
+        EFFECTS.pop("heavier_nut")
+
+
+def test_observation_keys_and_round_trip():
+    o = Observation("roll.tan_tilt", {"plate": "steel", "laid": "width"}, 0.46, 0.045, 20)
+    assert o.key == "roll.tan_tilt[laid=width,plate=steel]"
+    assert Observation.from_dict(json.loads(json.dumps(o.to_dict()))) == o
+    assert o.se == pytest.approx(0.045 / np.sqrt(20))
+
+
+def test_tiny_blind_benchmark_finds_the_flattening_and_blames_nothing_without_it():
+    # two cases drawn from the seed: no effect, and the flattened cross-section; the
+    # diagnosis gets the noisy observations (study sds, n = 20) and the nominal model only
+    settings = DiagnosisSettings(calibrate=CALIBRATE["tiny"], mc_draws=100,
+                                 replicates={"drop.restitution": 6, "roll.tan_tilt": 1})
+    result = run_benchmark(n_cases=2, seed=3, suite="tiny", effects=["flattened"],
+                           settings=settings)
+    cases = {r["effect"]: r for r in result["cases"]}
+    assert set(cases) == {"none", "flattened"}
+    assert cases["none"]["named"] == "none"
+    flat = cases["flattened"]
+    assert flat["named"] == "flattened"
+    # the magnitude (fraction of the measured flattening) recovered within 30 %
+    assert flat["magnitude_recovered"] == pytest.approx(flat["magnitude"], rel=0.3)
+    # once modelled, the held-out gap shrinks by at least half
+    assert flat["held_out_rms_after"] <= 0.5 * flat["held_out_rms_before"]
