@@ -121,7 +121,7 @@ class DiagnosisSettings:
     """Budget and choices of a diagnosis."""
 
     replicates: Mapping[str, int] = field(default_factory=lambda: {
-        "drop.restitution": 16, "slide.tan_tilt": 1, "roll.tan_tilt": 1, "bulk.density": 1,
+        "drop.restitution": 24, "slide.tan_tilt": 1, "roll.tan_tilt": 1, "bulk.density": 1,
         "stacking.angle": 3})
     nut_plate_replicates: int = 4  # bumpy plates scatter: more replicates there
     # floor of the simulation's standard error per observable (deterministic tests return
@@ -331,14 +331,21 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         cand["smallest_detectable"] = {
             keys[i]: (float(2.0 * noise[i] / abs(g[i])) if abs(g[i]) > 0 else None)
             for i in ih}
+        cand["reaches_held_out"] = bool(ih.size and np.any(np.abs(g[ih]) > 0))
         cand["identifiable"] = bool(ih.size and np.any(
             (shift[ih] > 2.0 * lab_se[ih]) & (shift[ih] > 3.0 * shift_se[ih])))
         candidates.append(cand)
-    candidates.sort(key=lambda c: (not c["identifiable"], c["loo_rms"]))
+    # identifiable candidates first, then any other that moves a held-out observable at all
+    # (a signature under the noise at the reference magnitude may still fit a larger gap)
+    candidates.sort(key=lambda c: (not c["identifiable"], not c["reaches_held_out"],
+                                   c["loo_rms"]))
 
     # ---- 3. full re-calibration of the leading candidates
     verified = []
-    for cand in [c for c in candidates if c["identifiable"]][: settings.n_verify]:
+    pool = [c for c in candidates if c["identifiable"]][: settings.n_verify]
+    pool += sorted([c for c in candidates if c["reaches_held_out"] and c not in pool],
+                   key=lambda c: c["loo_rms"])[: max(0, settings.n_verify + 1 - len(pool))]
+    for cand in pool:
         eff = EFFECTS[cand["effect"]]
         a = cand["magnitude"]
         theta = clip_params(np.array([cand["parameters"][p] - given[p] for p in params]))
