@@ -303,16 +303,18 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     candidates = []
     rng = np.random.default_rng(seeded(seed, "mc"))
     chi2_base = float(np.sum(z0[ih] ** 2))
-    for name in effect_names:
+    # without held-out observables nothing can be attributed: the signatures are not taken
+    for name in effect_names if ih.size else []:
         eff: Effect = EFFECTS[name]
         reach = {o.observable for o in obs} & set(eff.reaches)
         S = np.zeros(len(keys))
         S_se = np.zeros(len(keys))
         if reach:
-            d = evaluate(eff.apply(model, eff.reference), obs, settings, seed, only=reach)
+            a_probe = eff.probe_magnitude
+            d = evaluate(eff.apply(model, a_probe), obs, settings, seed, only=reach)
             for k, (m, se) in d.items():
-                S[idx[k]] = (m - base[k][0]) / eff.reference
-                S_se[idx[k]] = math.hypot(se, base[k][1]) / eff.reference
+                S[idx[k]] = (m - base[k][0]) / a_probe
+                S_se[idx[k]] = math.hypot(se, base[k][1]) / a_probe
         tick(f"signature of {name}")
         cand = _fit_candidate(eff, S, S_se, y, s_given, se_given, lab_se, J, w, ridge, ic, ih,
                               params, settings, rng)

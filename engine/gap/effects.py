@@ -68,6 +68,13 @@ class Effect:
     reaches: frozenset[str] = ALL_OBSERVABLES
     categorical: bool = False
     meta: Mapping[str, object] = field(default_factory=dict)
+    # magnitude a diagnosis takes the signature at (default: the reference); smaller for an
+    # effect whose response saturates (a flattened nut laid flat ends by sliding, not rolling)
+    probe: float | None = None
+
+    @property
+    def probe_magnitude(self) -> float:
+        return self.reference if self.probe is None else self.probe
 
     def apply(self, model: BenchModel, magnitude: float | None = None) -> BenchModel:
         a = self.reference if magnitude is None else float(magnitude)
@@ -183,7 +190,7 @@ for _effect in (
     Effect("flattened", "the real 15.1 x 12.8 mm cross-section instead of the axisymmetric "
            "15 x 15 mm clump (a 14-sphere, non-axisymmetric clump; magnitude 1 = as measured)",
            "fraction of the measured flattening", 1.0, (0.0, 1.5), _flattened,
-           BENCH_OBSERVABLES),
+           BENCH_OBSERVABLES, probe=0.4),
     Effect("spread", "nut-to-nut spread of size (sd 2.5 %) and cross-section (sd 3.5 %), the "
            "study's sds times the magnitude", "multiple of the study's sds", 1.0, (0.0, 3.0),
            _spread),

@@ -123,7 +123,7 @@ def plot_report(report: Mapping, out_dir: str | Path) -> dict[str, str]:
     if gap:
         fig, ax = plt.subplots(figsize=(7, 0.5 * len(gap) + 1.5))
         ypos = np.arange(len(gap))
-        ax.scatter([g["given"] for g in gap], ypos, marker="s", label="given (calibrated)")
+        ax.scatter([g["given"] for g in gap], ypos, marker="s", label="given")
         ax.errorbar([g["bench_mapped"] for g in gap], ypos, xerr=[2 * g["se"] for g in gap],
                     fmt="o", label="bench-mapped (+-2 se)")
         gap_after = report["how_far"].get("parameter_gap_after")
