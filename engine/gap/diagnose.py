@@ -37,6 +37,7 @@ import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -72,10 +73,10 @@ class Observation:
                 "mean": self.mean, "sd": self.sd, "n": self.n, "role": self.role}
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, object]) -> Observation:
+    def from_dict(cls, d: Mapping[str, Any]) -> Observation:
         try:
-            return cls(str(d["observable"]), dict(d.get("conditions") or {}),  # type: ignore
-                       float(d["mean"]), float(d["sd"]), int(d["n"]),  # type: ignore[arg-type]
+            return cls(str(d["observable"]), dict(d.get("conditions") or {}),
+                       float(d["mean"]), float(d["sd"]), int(d["n"]),
                        str(d.get("role", "") or ""))
         except (KeyError, TypeError, ValueError) as exc:
             raise ParameterError("observations", f"each needs observable, conditions, mean, "
@@ -109,7 +110,8 @@ FD_STEP = {"restitution": 0.04, "static_friction": 0.05, "rolling_friction": 0.0
 def default_split(observations: Sequence[Observation]) -> tuple[list[str], list[str]]:
     """Calibration = the observables that map one-to-one to a contact parameter (the lab's
     own reading of each bench test); held out = every other observable and condition."""
-    cal, held = [], []
+    cal: list[str] = []
+    held: list[str] = []
     for o in observations:
         role = o.role or ("calibration" if o.key in PARAMETER_OF else "held_out")
         (cal if role == "calibration" else held).append(o.key)

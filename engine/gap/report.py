@@ -21,6 +21,7 @@ import math
 import sys
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 from engine.gap.diagnose import (
     STUDY_OBSERVATIONS,
@@ -35,7 +36,7 @@ from engine.scenes.bench import BenchModel
 MAX_OBSERVATIONS = 24
 
 
-def parse_request(req: Mapping[str, object] | list) -> tuple[list[Observation], BenchModel,
+def parse_request(req: Mapping[str, Any] | list) -> tuple[list[Observation], BenchModel,
                                                               DiagnosisSettings]:
     """Validate a request; raises ParameterError naming the field."""
     if isinstance(req, list):
@@ -59,12 +60,12 @@ def parse_request(req: Mapping[str, object] | list) -> tuple[list[Observation], 
     model = BenchModel(parameters=params, model=dict(req.get("model") or {}))
     model.resolved_parameters()
     settings = DiagnosisSettings(
-        calibrate=list(req["calibrate"]) if req.get("calibrate") else None,  # type: ignore
-        effects=list(req["effects"]) if req.get("effects") else None,  # type: ignore
-        seed=int(req.get("seed", 0) or 0),  # type: ignore[arg-type]
+        calibrate=list(req["calibrate"]) if req.get("calibrate") else None,
+        effects=list(req["effects"]) if req.get("effects") else None,
+        seed=int(req.get("seed", 0) or 0),
     )
     if "replicates" in req:
-        settings.replicates = {**settings.replicates, **dict(req["replicates"])}  # type: ignore
+        settings.replicates = {**settings.replicates, **dict(req["replicates"])}
     return obs, model, settings
 
 
@@ -81,7 +82,7 @@ def study_request(with_stacking: bool = False, parameter_set: str = "study-calib
     return {"observations": obs, "parameter_set": parameter_set}
 
 
-def run_request(req: Mapping[str, object] | list, progress=None) -> dict:
+def run_request(req: Mapping[str, Any] | list, progress=None) -> dict:
     obs, model, settings = parse_request(req)
     return diagnose(obs, model, settings, progress=progress)
 

@@ -24,6 +24,7 @@ import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 
@@ -82,7 +83,7 @@ class BenchModel:
     model: Mapping[str, str] = field(default_factory=dict)
     cohesion: Mapping[str, float] = field(default_factory=dict)
     protocol: Mapping[str, float | str] = field(default_factory=dict)
-    stacking: Mapping[str, object] = field(default_factory=dict)
+    stacking: Mapping[str, Any] = field(default_factory=dict)
 
     def with_parameters(self, **changes: float) -> BenchModel:
         """A copy with some public parameters changed (names with '-' and '.': use a dict)."""
@@ -113,7 +114,7 @@ class BenchModel:
         return d
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, object]) -> BenchModel:
+    def from_dict(cls, d: Mapping[str, Any]) -> BenchModel:
         d = dict(d)
         if "template_mm" in d:
             d["template_mm"] = tuple(tuple(float(v) for v in s) for s in d["template_mm"])
@@ -430,7 +431,7 @@ def _one_drop(model: BenchModel, plate: str, rng: np.random.Generator,
     # free fall to a few frames above the plate in one go (nothing but gravity acts)
     t_fall = math.sqrt(2.0 * height / G)
     n_free = int(max(0.0, t_fall - 3 * frame - window) / frame)
-    track: list[tuple[float, float, float, float]] = []  # (t, x, y, z) per camera frame
+    track: list[tuple[float, ...]] = []  # (t, x, y, z) per camera frame
     sim.run(n_free * steps_per_frame)
     track.append((sim.time, *map(float, sim.b_pos[body])))
     periods: list[list[float]] = []  # [start, end] of each contact period, s
@@ -723,7 +724,7 @@ BENCH_TESTS = {
 }
 
 
-def run_observable(model: BenchModel, observable: str, conditions: Mapping[str, object],
+def run_observable(model: BenchModel, observable: str, conditions: Mapping[str, Any],
                    n: int, seed: int) -> BenchResult:
     """Run the bench test behind one observable key (``BENCH_TESTS``) under its conditions."""
     if observable == "stacking.angle":
@@ -735,7 +736,7 @@ def run_observable(model: BenchModel, observable: str, conditions: Mapping[str, 
 
 
 def stacking_observable(model: BenchModel, n: int = 3, seed: int = 0,
-                        preset: str = "quick", **conditions: object) -> BenchResult:
+                        preset: str = "quick", **conditions: Any) -> BenchResult:
     """The stacking angle (engine.api.run_stacking_angle) over n seeds, under the model's
     parameters, contact law and stacking settings (template changes do not reach it: the
     stacking scene takes only its built-in nut)."""
