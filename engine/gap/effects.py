@@ -195,7 +195,9 @@ for _effect in (
            "study's sds times the magnitude", "multiple of the study's sds", 1.0, (0.0, 3.0),
            _spread),
     Effect("cohesion", "weak moisture cohesion: simplified JKR attraction k pi R* d on every "
-           "contact", "J/m3", 2.0e4, (0.0, 2.0e5), _cohesion),
+           "contact (bench tests only: the stacking scene builds its pairs without a "
+           "cohesion energy density)", "J/m3", 2.0e4, (0.0, 2.0e5), _cohesion,
+           BENCH_OBSERVABLES),
     Effect("rolling_form", "rolling resistance as EDEM type C (elastic-plastic spring-dashpot) "
            "instead of type A", "switch", 1.0, (0.0, 1.0), _rolling_form, categorical=True),
     Effect("lever", "type A lever arm = the element sphere's radius instead of the distance "
