@@ -12,7 +12,9 @@ from service import __version__
 from service.config import Settings, get_settings
 from service.coordinator import Coordinator
 from service.db import Database
+from service.edge import EdgeMiddleware, FiniteJSONResponse
 from service.errors import install_handlers
+from service.openapi import document_statuses
 from service.routers import (
     analysis,
     calibrations,
@@ -55,14 +57,18 @@ def create_app(settings: Settings | None = None, coordinator: bool = True) -> Fa
             db.dispose()
 
     app = FastAPI(title="demcal", version=__version__, description=DESCRIPTION,
-                  lifespan=lifespan, generate_unique_id_function=_operation_id)
+                  lifespan=lifespan, generate_unique_id_function=_operation_id,
+                  default_response_class=FiniteJSONResponse)
     app.state.settings = settings
     app.state.db = db
     install_handlers(app)
+    app.add_middleware(EdgeMiddleware, max_body_bytes=settings.max_body_bytes)
     v1 = APIRouter(prefix="/v1")
-    for module in (system, parameter_sets, simulations, jobs, studies, calibrations, analysis):
+    modules = (system, parameter_sets, simulations, jobs, studies, calibrations, analysis)
+    for module in modules:
         v1.include_router(module.router)
     app.include_router(v1)
+    document_statuses(app, [m.router for m in modules])
     return app
 
 

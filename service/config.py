@@ -43,6 +43,8 @@ class Settings(BaseSettings):
     busy_timeout_ms: int = Field(30000, ge=0, description="SQLite busy timeout")
     warm_up: bool = Field(True, description="workers compile/load the numba kernels at start")
     log_level: str = Field("info", description="uvicorn and worker log level")
+    max_body_bytes: int = Field(2 * 1024 * 1024, ge=1024, le=1024**3,
+                                description="largest request body accepted (413 above)")
 
     @model_validator(mode="after")
     def _defaults(self) -> Settings:

@@ -3,18 +3,100 @@ as ``{"data": [...], "count": n}``). The Python client parses responses into the
 
 from __future__ import annotations
 
+import re
 from datetime import datetime
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_validator
 
 Preset = Literal["quick", "paper"]
 JobStatusName = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+JobKindName = Literal["stacking_angle", "probe"]
+WorkerState = Literal["starting", "warming", "idle", "busy", "stopped", "lost"]
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$"
+MAX_MAP_ENTRIES = 64
+"""Most entries of a name -> value map in a request (parameters, fixed values, a point)."""
+
+SetReference = Annotated[str, StringConstraints(
+    max_length=120, pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}(@[0-9]{1,18})?$")]
+"""A stored parameter set: 'name' (its newest version) or 'name@version'."""
+ParameterName = Annotated[str, StringConstraints(min_length=1, max_length=100)]
+Values = Annotated[dict[ParameterName, float], Field(max_length=MAX_MAP_ENTRIES)]
+"""Parameter values by name (SI units); finite, as every number in a request."""
+
+
+class _In(BaseModel):
+    """A request body: unknown fields, NaN and infinities are refused (422 naming the field)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class _Out(BaseModel):
     model_config = ConfigDict(from_attributes=True)
+
+
+# -- contact model and scene settings ------------------------------------------------------
+ModelOptions = Annotated[dict[ParameterName, float], Field(max_length=16)]
+ModelIn = Annotated[dict[ParameterName, str | ModelOptions], Field(
+    max_length=16, description="contact sub-model names by slot (normal, tangential, rolling, "
+                               "...); 'options': numeric model options")]
+
+_TEMPLATE = re.compile(r"^(nut|sphere:([0-9]+(\.[0-9]*)?))$")
+TEMPLATE_RADIUS_MM = (0.5, 50.0)
+
+
+class StackingOverrides(_In):
+    """Scene settings to change from the preset's (lengths in mm, times in s, speeds in m/s).
+
+    Each has its allowed range here, so a request is refused before anything is stored; the
+    engine's own checks (plate radius not below the cylinder's diameter, the time step) run
+    on top.
+    """
+
+    cylinder_diameter_mm: float | None = Field(None, ge=30, le=1000)
+    cylinder_height_mm: float | None = Field(None, ge=20, le=1000)
+    plate_radius_mm: float | None = Field(None, ge=30, le=5000)
+    lift_speed: float | None = Field(None, ge=0.001, le=1.0)
+    factory_rate: float | None = Field(None, ge=1, le=10000)
+    factory_interval: float | None = Field(None, ge=0.001, le=1.0)
+    factory_speed: float | None = Field(None, ge=0, le=10)
+    factory_gap_mm: float | None = Field(None, ge=0, le=500)
+    factory_depth_mm: float | None = Field(None, ge=5, le=1000)
+    size_sd: float | None = Field(None, ge=0, le=0.2)
+    n_particles: int | None = Field(None, ge=0, le=5000, strict=True,
+                                    description="0: fill to the rim; > 0: exactly this many")
+    max_particles: int | None = Field(None, ge=1, le=5000, strict=True)
+    fill_margin_mm: float | None = Field(None, ge=0, le=200)
+    time_step_fraction: float | None = Field(None, ge=0.005, le=0.5)
+    settle_speed: float | None = Field(None, ge=1e-5, le=1.0)
+    landed_speed: float | None = Field(None, ge=1e-5, le=1.0)
+    fill_cap: float | None = Field(None, gt=0, le=60)
+    settle_cap: float | None = Field(None, gt=0, le=60)
+    lift_clearance_mm: float | None = Field(None, ge=0, le=200)
+    final_settle_cap: float | None = Field(None, gt=0, le=60)
+    min_stage_time: float | None = Field(None, ge=0, le=60)
+    template: str | None = Field(
+        None, max_length=32, description="'nut' (the study's clump) or 'sphere:R_mm' (one "
+                                         f"sphere, R in [{TEMPLATE_RADIUS_MM[0]:g}, "
+                                         f"{TEMPLATE_RADIUS_MM[1]:g}] mm)")
+    angle_method: Literal["silhouette", "surface"] | None = None
+    n_sectors: int | None = Field(None, ge=8, le=72, strict=True)
+    n_views: int | None = Field(None, ge=4, le=72, strict=True)
+
+    @field_validator("template")
+    @classmethod
+    def _template(cls, v: str | None) -> str | None:
+        if v is None:
+            return v
+        m = _TEMPLATE.match(v.strip().lower())
+        lo, hi = TEMPLATE_RADIUS_MM
+        if m is None or (m.group(2) is not None and not lo <= float(m.group(2)) <= hi):
+            raise ValueError(f"'nut' or 'sphere:R_mm' with R in [{lo:g}, {hi:g}] mm")
+        return m.group(0)
+
+    def given(self) -> dict[str, Any]:
+        """The settings the request changed (what the job's payload records)."""
+        return self.model_dump(exclude_none=True)
 
 
 # -- parameter sets --------------------------------------------------------------------------
@@ -33,14 +115,15 @@ class ParameterSpecsPublic(_Out):
     count: int
 
 
-class ParameterSetCreate(BaseModel):
+class ParameterSetCreate(_In):
     """A new version of a named set: ``values`` on top of ``base`` (a set reference) or the
     engine defaults. Names and ranges are the engine's (SI units)."""
 
     name: str = Field(pattern=NAME_PATTERN, description="set name; a new version if it exists")
     description: str = Field("", max_length=2000)
-    values: dict[str, float] = Field(default_factory=dict)
-    base: str | None = Field(None, description="start from this set ('name' or 'name@version')")
+    values: Values = Field(default_factory=dict)
+    base: SetReference | None = Field(
+        None, description="start from this set ('name' or 'name@version')")
 
 
 class ParameterSetPublic(_Out):
@@ -75,7 +158,7 @@ class ProgressPublic(BaseModel):
 
 class JobPublic(_Out):
     id: int
-    kind: str
+    kind: JobKindName
     status: JobStatusName
     attempts: int
     max_attempts: int
@@ -117,7 +200,7 @@ class ResultPublic(_Out):
 
     id: int
     job_id: int
-    kind: str
+    kind: JobKindName
     angle_deg: float | None
     payload: dict[str, Any]
     files: list[str] = Field(default_factory=list)
@@ -125,30 +208,31 @@ class ResultPublic(_Out):
     created_at: datetime
 
 
-class ProbeCreate(BaseModel):
+class ProbeCreate(_In):
     """A queue probe: no physics; a worker waits ``duration_s`` and reports progress."""
 
     duration_s: float = Field(0.0, ge=0, le=3600)
-    fail_attempts: int = Field(0, ge=0, le=20, description="fail this many first attempts")
+    fail_attempts: int = Field(0, ge=0, le=20, strict=True,
+                               description="fail this many first attempts")
     label: str = Field("", max_length=200)
-    max_attempts: int | None = Field(None, ge=1, le=20)
-    priority: int = Field(0, ge=-100, le=100)
+    max_attempts: int | None = Field(None, ge=1, le=20, strict=True)
+    priority: int = Field(0, ge=-100, le=100, strict=True)
 
 
 # -- simulations -----------------------------------------------------------------------------
-class SimulationCreate(BaseModel):
+class SimulationCreate(_In):
     """One parameter set on one preset, ``replicates`` runs with seeds seed, seed+1, ..."""
 
-    parameter_set: str | None = Field(
+    parameter_set: SetReference | None = Field(
         "study-calibrated", description="stored set 'name' or 'name@version'; None: defaults"
     )
-    parameters: dict[str, float] = Field(default_factory=dict, description="values on top, SI")
+    parameters: Values = Field(default_factory=dict, description="values on top, SI")
     preset: Preset = "quick"
-    replicates: int = Field(1, ge=1, le=100)
-    seed: int = Field(0, ge=0, le=2**31 - 1000)
+    replicates: int = Field(1, ge=1, le=100, strict=True)
+    seed: int = Field(0, ge=0, le=2**31 - 1000, strict=True)
     force: bool = Field(False, description="run even if an identical result is stored")
-    model: dict[str, str] | None = Field(None, description="contact sub-model names")
-    overrides: dict[str, Any] | None = Field(None, description="preset settings to change")
+    model: ModelIn | None = None
+    overrides: StackingOverrides | None = Field(None, description="preset settings to change")
 
 
 class SimulationSummary(BaseModel):
@@ -163,7 +247,7 @@ class SimulationPublic(_Out):
     id: int
     parameter_set: str | None
     parameters: dict[str, float]
-    preset: str
+    preset: Preset
     replicates: int
     seed: int
     force: bool
@@ -185,10 +269,13 @@ class ResultsPublic(_Out):
 
 # -- system ----------------------------------------------------------------------------------
 class HealthPublic(BaseModel):
-    status: Literal["ok"]
+    status: Literal["ok", "degraded"] = Field(
+        description="degraded: the database does not take writes (see database_error)")
     version: str
     engine_version: str
-    database: str
+    database: str = Field(description="the database file's name")
+    database_writable: bool = True
+    database_error: str | None = None
     auth: bool
     workers_alive: int
 
@@ -204,7 +291,7 @@ class WorkerPublic(_Out):
     id: str
     hostname: str
     pid: int
-    state: str
+    state: WorkerState = Field(description="lost: no heartbeat for three intervals")
     alive: bool
     current_job_id: int | None
     jobs_succeeded: int

@@ -3,64 +3,123 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
-from service.schemas import JobStatusName, Preset
+from service.edge import INT64_MAX
+from service.schemas import (
+    MAX_MAP_ENTRIES,
+    JobStatusName,
+    ModelIn,
+    ParameterName,
+    Preset,
+    SetReference,
+    StackingOverrides,
+    Values,
+    _In,
+)
 
 DesignKind = Literal["plackett-burman", "box-behnken", "central-composite", "full-factorial",
                      "fractional-factorial", "latin-hypercube", "steepest-ascent", "table"]
 ResponseName = Literal["angle_deg", "silhouette_deg", "height_ratio_angle_deg"]
+StageName = Literal["screening", "steepest_ascent", "box_behnken", "optimum", "confirmation",
+                    "done"]
+DecidedStage = Literal["screening", "steepest_ascent", "box_behnken", "optimum"]
+CalibrationStatus = Literal["running", "paused", "succeeded", "failed", "cancelled"]
+MAX_FACTORS = 12
+"""Most factors of a design or an analysed table."""
+MAX_TABLE_ROWS = 2000
+"""Most rows of a table (a custom design, or a table brought for analysis)."""
 
 
-class FactorIn(BaseModel):
-    """A factor: an engine parameter name and its low/high levels in SI units."""
+class FactorIn(_In):
+    """A factor: an engine parameter name and its low/high levels in SI units (low < high)."""
 
-    name: str
+    name: ParameterName
     low: float
     high: float
 
+    @model_validator(mode="after")
+    def _ordered(self) -> FactorIn:
+        if not self.low < self.high:
+            raise ValueError(f"factor {self.name!r}: low ({self.low:g}) must be below high "
+                             f"({self.high:g})")
+        return self
 
-class PathSpec(BaseModel):
+
+def _distinct(factors: list[FactorIn]) -> list[FactorIn]:
+    names = [f.name for f in factors]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"factor {twice[0]!r} given more than once")
+    return factors
+
+
+def _distinct_names(names: list[str] | None) -> list[str] | None:
+    if names is not None and len(set(names)) != len(names):
+        raise ValueError("a name is given more than once")
+    return names
+
+
+def _nonzero_steps(steps: dict[str, float] | None) -> dict[str, float] | None:
+    for name, step in (steps or {}).items():
+        if step == 0:
+            raise ValueError(f"step of {name!r} is zero; a path needs a non-zero step")
+    return steps
+
+
+Factors = Annotated[list[FactorIn], Field(max_length=MAX_FACTORS), AfterValidator(_distinct)]
+FactorNames = Annotated[list[ParameterName], Field(max_length=MAX_FACTORS),
+                        AfterValidator(_distinct_names)]
+StepSizes = Annotated[Values, AfterValidator(_nonzero_steps)]
+TableRow = Annotated[dict[ParameterName, float], Field(max_length=MAX_MAP_ENTRIES)]
+
+
+class PathSpec(_In):
     """A steepest-ascent path: explicit steps, or the direction of a screening study's model."""
 
-    factors: list[str] | None = Field(
+    factors: FactorNames | None = Field(
         None, description="path factors; default: the significant factors of from_study")
-    from_study: int | None = Field(None, description="screening study giving the direction")
+    from_study: int | None = Field(None, ge=1, le=INT64_MAX, strict=True,
+                                   description="screening study giving the direction")
     alpha: float = Field(0.05, gt=0, lt=1, description="significance level for from_study")
-    start: dict[str, float] | None = Field(None, description="natural values at step 1")
-    step_sizes: dict[str, float] | None = Field(None, description="natural step per factor")
+    start: Values | None = Field(None, description="natural values at step 1")
+    step_sizes: StepSizes | None = Field(None, description="natural step per factor, not zero")
     base_step: float = Field(1.0, gt=0, le=10, description="coded step of the largest effect")
-    n_steps: int = Field(6, ge=1, le=50)
+    n_steps: int = Field(6, ge=1, le=50, strict=True)
     direction: Literal["ascent", "descent"] = "ascent"
 
 
-class StudyCreate(BaseModel):
+class StudyCreate(_In):
     """A design request. It expands into runs, each queued as one simulation job."""
 
     name: str = Field("", max_length=200)
     design: DesignKind
-    factors: list[FactorIn] = Field(default_factory=list)
-    parameter_set: str | None = Field(
+    factors: Factors = Field(default_factory=list)
+    parameter_set: SetReference | None = Field(
         "study-measured", description="values of everything that is not a factor")
-    fixed: dict[str, float] = Field(default_factory=dict, description="on top of the set, SI")
+    fixed: Values = Field(default_factory=dict, description="on top of the set, SI")
     preset: Preset = "quick"
-    seed: int = Field(0, ge=0, le=2**31 - 10000, description="seed of run 1; run i: seed+i-1")
-    design_seed: int | None = Field(None, ge=0, description="randomise the run order (None: std)")
-    replicates: int = Field(1, ge=1, le=20)
-    center: int | None = Field(None, ge=0, le=50, description="centre points")
-    n_runs: int | None = Field(None, ge=2, le=500, description="Plackett-Burman / LHS runs")
+    seed: int = Field(0, ge=0, le=2**31 - 10000, strict=True,
+                      description="seed of run 1; run i: seed+i-1")
+    design_seed: int | None = Field(None, ge=0, le=2**32 - 1, strict=True,
+                                    description="randomise the run order (None: std)")
+    replicates: int = Field(1, ge=1, le=20, strict=True)
+    center: int | None = Field(None, ge=0, le=50, strict=True, description="centre points")
+    n_runs: int | None = Field(None, ge=2, le=500, strict=True,
+                               description="Plackett-Burman / LHS runs")
     variant: Literal["face", "rotatable", "inscribed"] = "face"
-    fraction: int = Field(1, ge=1, le=10)
-    generators: list[str] | None = None
-    levels: int = Field(2, ge=2, le=5, description="levels of a full factorial")
+    fraction: int = Field(1, ge=1, le=10, strict=True)
+    generators: list[Annotated[str, Field(max_length=40)]] | None = Field(None, max_length=20)
+    levels: int = Field(2, ge=2, le=5, strict=True, description="levels of a full factorial")
     path: PathSpec | None = None
-    table: list[dict[str, float]] | None = Field(
-        None, description="custom design: natural factor values per run")
+    table: list[TableRow] | None = Field(
+        None, max_length=MAX_TABLE_ROWS, description="custom design: natural factor values "
+                                                     "per run")
     force: bool = Field(False, description="re-run even if identical results are stored")
-    model: dict[str, Any] | None = None
-    overrides: dict[str, Any] | None = None
+    model: ModelIn | None = None
+    overrides: StackingOverrides | None = None
 
 
 class StudyRunPublic(BaseModel):
@@ -79,11 +138,11 @@ class StudyPublic(BaseModel):
     model_config = ConfigDict(from_attributes=True)
     id: int
     name: str
-    design: str
-    preset: str
+    design: DesignKind
+    preset: Preset
     status: JobStatusName
     calibration_id: int | None
-    stage: str | None
+    stage: StageName | None
     superseded: bool
     n_runs: int
     counts: dict[str, int]
@@ -107,7 +166,9 @@ class StudyRunsPublic(BaseModel):
 class ModelChoice(BaseModel):
     """Which model to fit: a named order or explicit terms; optional backward reduction."""
 
-    model: str = Field("quadratic", description="mean, linear, 2fi, quadratic, cubic or terms")
+    model_config = ConfigDict(allow_inf_nan=False)
+    model: str = Field("quadratic", max_length=2000,
+                       description="mean, linear, 2fi, quadratic, cubic or terms")
     reduce: Literal["none", "backward"] = "none"
     alpha: float = Field(0.05, gt=0, lt=1)
     hierarchy: bool = True
@@ -127,19 +188,20 @@ class AnalysisPublic(BaseModel):
 
 class OptimumRequest(ModelChoice):
     target: float = 39.59
-    reference: str | dict[str, float] | None = Field(
-        None, description="tie-break point: a parameter-set reference or natural values")
+    reference: SetReference | None = Field(
+        None, description="tie-break point: a parameter-set reference")
     n_samples: int = Field(400, ge=10, le=20000)
 
 
 class ConfirmationCreate(ModelChoice):
     """Replicate runs at ``point`` (default: the optimum for ``target``)."""
 
-    point: dict[str, float] | None = None
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    point: Values | None = None
     target: float | None = 39.59
-    replicates: int = Field(5, ge=1, le=100)
-    seed: int = Field(10000, ge=0, le=2**31 - 1000)
-    reference: str | dict[str, float] | None = None
+    replicates: int = Field(5, ge=1, le=100, strict=True)
+    seed: int = Field(10000, ge=0, le=2**31 - 1000, strict=True)
+    reference: SetReference | Values | None = None
 
 
 class ConfirmationPublic(BaseModel):
@@ -163,79 +225,90 @@ def _study_screening_factors() -> list[FactorIn]:
     return [FactorIn(**f.to_dict()) for f in STUDY_SCREENING_FACTORS]
 
 
-class ScreeningSettings(BaseModel):
-    factors: list[FactorIn] = Field(default_factory=_study_screening_factors,
-                                    description="default: the study's eight factors")
+class ScreeningSettings(_In):
+    factors: Factors = Field(default_factory=_study_screening_factors,
+                             description="default: the study's eight factors")
     n_runs: Literal[12, 20, 24] = 12
     alpha: float = Field(0.05, gt=0, lt=1)
-    replicates: int = Field(1, ge=1, le=10)
-    min_factors: int = Field(3, ge=1, le=7, description="pad by |effect| up to this many")
-    max_factors: int = Field(3, ge=1, le=7, description="keep at most this many (by |effect|)")
+    replicates: int = Field(1, ge=1, le=10, strict=True)
+    min_factors: int = Field(3, ge=1, le=7, strict=True,
+                             description="pad by |effect| up to this many")
+    max_factors: int = Field(3, ge=1, le=7, strict=True,
+                             description="keep at most this many (by |effect|); >= min_factors")
+
+    @model_validator(mode="after")
+    def _bounds(self) -> ScreeningSettings:
+        if self.min_factors > self.max_factors:
+            raise ValueError(f"min_factors ({self.min_factors}) is above max_factors "
+                             f"({self.max_factors})")
+        return self
 
 
-class AscentSettings(BaseModel):
-    n_steps: int = Field(6, ge=2, le=20)
-    step_sizes: dict[str, float] | None = Field(
-        None, description="natural step per path factor; default: from the screening model")
-    start: dict[str, float] | None = Field(
+class AscentSettings(_In):
+    n_steps: int = Field(6, ge=2, le=20, strict=True)
+    step_sizes: StepSizes | None = Field(
+        None, description="natural step per path factor, not zero; default: from the "
+                          "screening model")
+    start: Values | None = Field(
         None, description="natural values at step 1; default: the low end of the path")
     direction: Literal["ascent", "descent"] = "ascent"
 
 
-class BoxBehnkenSettings(BaseModel):
-    center: int = Field(5, ge=1, le=20)
-    replicates: int = Field(1, ge=1, le=5)
-    model: str = "quadratic"
+class BoxBehnkenSettings(_In):
+    center: int = Field(5, ge=1, le=20, strict=True)
+    replicates: int = Field(1, ge=1, le=5, strict=True)
+    model: str = Field("quadratic", max_length=2000)
     reduce: Literal["none", "backward"] = "backward"
     alpha: float = Field(0.05, gt=0, lt=1)
     hierarchy: bool = True
 
 
-class OptimumSettings(BaseModel):
-    reference: str | None = Field(
+class OptimumSettings(_In):
+    reference: SetReference | None = Field(
         None, description="tie-break towards this parameter set (e.g. study-measured); "
                           "default: the design centre")
-    n_samples: int = Field(400, ge=10, le=20000)
+    n_samples: int = Field(400, ge=10, le=20000, strict=True)
 
 
-class ConfirmationSettings(BaseModel):
-    replicates: int = Field(5, ge=1, le=50)
+class ConfirmationSettings(_In):
+    replicates: int = Field(5, ge=1, le=50, strict=True)
     alpha: float = Field(0.05, gt=0, lt=1)
 
 
-class CalibrationCreate(BaseModel):
+class CalibrationCreate(_In):
     """The study's workflow, end to end, for one target angle."""
 
     name: str = Field("", max_length=200)
     target: float = Field(39.59, gt=0, lt=90, description="measured stacking angle, degrees")
     preset: Preset = "quick"
-    parameter_set: str | None = Field("study-measured", description="non-factor values")
-    fixed: dict[str, float] = Field(default_factory=dict)
-    seed: int = Field(0, ge=0, le=2**31 - 100000)
+    parameter_set: SetReference | None = Field("study-measured",
+                                               description="non-factor values")
+    fixed: Values = Field(default_factory=dict)
+    seed: int = Field(0, ge=0, le=2**31 - 100000, strict=True)
     screening: ScreeningSettings = Field(default_factory=lambda: ScreeningSettings())
     ascent: AscentSettings = Field(default_factory=lambda: AscentSettings())
     box_behnken: BoxBehnkenSettings = Field(default_factory=lambda: BoxBehnkenSettings())
     optimum: OptimumSettings = Field(default_factory=lambda: OptimumSettings())
     confirmation: ConfirmationSettings = Field(default_factory=lambda: ConfirmationSettings())
-    pause_after: list[Literal["screening", "steepest_ascent", "box_behnken", "optimum"]] = Field(
-        default_factory=list, description="stop for review after these decisions")
+    pause_after: list[DecidedStage] = Field(
+        default_factory=list, max_length=4, description="stop for review after these decisions")
     force: bool = False
-    model: dict[str, Any] | None = None
-    overrides: dict[str, Any] | None = None
+    model: ModelIn | None = None
+    overrides: StackingOverrides | None = None
 
 
 class DecisionPublic(BaseModel):
     model_config = ConfigDict(from_attributes=True)
     id: int
-    stage: str
-    source: str
+    stage: StageName
+    source: Literal["auto", "user"]
     value: dict[str, Any]
     evidence: dict[str, Any]
     superseded: bool
     created_at: datetime
 
 
-class DecisionOverride(BaseModel):
+class DecisionOverride(_In):
     """A user's decision for one stage; later stages are redone from it.
 
     screening: ``{"factors": [names]}``; steepest_ascent: ``{"step": n}`` or
@@ -243,17 +316,17 @@ class DecisionOverride(BaseModel):
     optimum: ``{"point": {name: value}}``.
     """
 
-    value: dict[str, Any]
+    value: dict[str, Any] = Field(max_length=8)
     note: str = Field("", max_length=2000)
 
 
 class CalibrationPublic(BaseModel):
     id: int
     name: str
-    status: Literal["running", "paused", "succeeded", "failed", "cancelled"]
-    stage: str
+    status: CalibrationStatus
+    stage: StageName
     target: float
-    preset: str
+    preset: Preset
     error: str | None
     studies: dict[str, int]
     decisions: list[DecisionPublic]
@@ -278,24 +351,26 @@ class CalibrationReport(BaseModel):
 
 
 # -- stateless analysis --------------------------------------------------------------------
-class TableAnalysisRequest(BaseModel):
+class TableAnalysisRequest(_In):
     """Analyse a table a user brings (designs run elsewhere, e.g. in EDEM).
 
     ``rows``: per run, factor values (natural units, or coded with ``coded``) and the response.
+    The cost is bounded: at most ``MAX_TABLE_ROWS`` rows, ``MAX_FACTORS`` factors and
+    ``MAX_MODEL_TERMS`` model terms.
     """
 
-    factors: list[FactorIn]
-    rows: list[dict[str, float]] = Field(min_length=2, max_length=10000)
-    response: str = "angle"
+    factors: Factors = Field(min_length=1)
+    rows: list[TableRow] = Field(min_length=2, max_length=MAX_TABLE_ROWS)
+    response: ParameterName = "angle"
     coded: bool = False
     analysis: Literal["model", "screening"] = "model"
-    model: str = "quadratic"
+    model: str = Field("quadratic", max_length=2000)
     reduce: Literal["none", "backward"] = "none"
     alpha: float = Field(0.05, gt=0, lt=1)
     hierarchy: bool = True
     ss_type: Literal["partial", "sequential"] = "partial"
     target: float | None = None
-    reference: dict[str, float] | None = None
+    reference: Values | None = None
 
 
 class TableAnalysisPublic(BaseModel):

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+from pydantic import ValidationError
 from sqlalchemy.orm import Session
 
 from engine import ENGINE_VERSION
@@ -13,6 +14,7 @@ from service import queue
 from service.config import Settings
 from service.errors import InvalidInput
 from service.models import Job, JobKind
+from service.schemas import StackingOverrides
 
 
 def resolve_model(model: Mapping[str, Any] | None) -> dict[str, Any] | None:
@@ -29,29 +31,46 @@ def resolve_model(model: Mapping[str, Any] | None) -> dict[str, Any] | None:
     try:
         return dict(ModelSpec.from_mapping(model).to_dict())
     except ParameterError as exc:
-        raise InvalidInput(exc.field, exc.message, loc=tuple(exc.field.split(".", 1))) from None
+        raise InvalidInput(exc.field, exc.message, loc=tuple(exc.field.split("."))) from None
+    except (TypeError, ValueError, AttributeError) as exc:
+        raise InvalidInput("model", f"not a contact-model spec: {exc}", loc=("model",)) from None
 
 
-def check_overrides(preset: str, overrides: Mapping[str, Any] | None) -> dict[str, Any] | None:
-    """Validate scene-setting overrides with the engine's own rules (422 when refused).
+def check_overrides(preset: str, overrides: StackingOverrides | Mapping[str, Any] | None
+                    ) -> dict[str, Any] | None:
+    """The scene settings a request changes, validated: each value against its range
+    (:class:`StackingOverrides`), then the whole scene with the engine's own rules (422 when
+    refused). A stored request's overrides (a mapping) are validated the same way.
 
     Only then does the API process import the scene module (and so numba); plain submissions
     never do.
     """
-    if not overrides:
+    if overrides is None:
+        return None
+    if not isinstance(overrides, StackingOverrides):
+        try:
+            overrides = StackingOverrides.model_validate(dict(overrides))
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            field = ".".join(str(p) for p in first["loc"])
+            raise InvalidInput(field, first["msg"], loc=("overrides", *first["loc"])) from None
+    given = overrides.given()
+    if not given:
         return None
     from engine.scenes.stacking import resolve_settings
 
     try:
-        resolve_settings(preset, overrides)
+        resolve_settings(preset, given)
     except ParameterError as exc:
-        raise InvalidInput(exc.field, exc.message, loc=("overrides", exc.field)) from None
-    return dict(overrides)
+        field = exc.field.removeprefix("settings.")
+        raise InvalidInput(field, exc.message, loc=("overrides", field)) from None
+    return given
 
 
 def stacking_payload(parameters: Mapping[str, float], preset: str, seed: int,
                      model: Mapping[str, Any] | None = None,
-                     overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+                     overrides: StackingOverrides | Mapping[str, Any] | None = None
+                     ) -> dict[str, Any]:
     """Everything a stacking-angle job needs; its hash is the result-reuse key."""
     return {
         "parameters": {k: float(v) for k, v in sorted(parameters.items())},
@@ -66,7 +85,7 @@ def stacking_payload(parameters: Mapping[str, float], preset: str, seed: int,
 def submit_stacking(session: Session, settings: Settings, parameters: Mapping[str, float],
                     preset: str, seed: int, *, force: bool = False,
                     model: Mapping[str, Any] | None = None,
-                    overrides: Mapping[str, Any] | None = None,
+                    overrides: StackingOverrides | Mapping[str, Any] | None = None,
                     simulation_id: int | None = None, priority: int = 0) -> Job:
     """Queue one stacking-angle run (or reuse its stored result) in the caller's transaction."""
     payload = stacking_payload(parameters, preset, seed, model, overrides)
