@@ -20,10 +20,21 @@ from engine.doe.model import FittedModel, fit_model
 from engine.doe.optimise import TargetOptimum, optimise_to_target
 from engine.doe.reduce import reduce_backward
 from engine.doe.screening import ScreeningResult, screening_analysis
+from engine.doe.terms import model_terms, term_degree
+from service.errors import InvalidInput
 from service.models import Study
 from service.parameters import get_set
 from service.studies import design_with_response, path_plan, responses_or_409, run_rows
 from service.study_schemas import ModelChoice, TableAnalysisRequest
+
+MAX_MODEL_TERMS = 100
+"""Most terms of a fitted model (the cost of a fit and of a backward reduction grows with it)."""
+MAX_TERM_DEGREE = 3
+"""Highest order of a model term (cubic)."""
+MAX_CODED_LEVEL = 1e6
+"""A table's factor value may lie at most this many half-ranges from its range's centre."""
+MAX_RESPONSE = 1e150
+"""Largest response magnitude analysed (its squares and sums stay finite)."""
 
 
 def screening_of(session: Session, study: Study, alpha: float = 0.05, method: str = "auto",
@@ -37,12 +48,32 @@ def fit_of(session: Session, study: Study,
            choice: ModelChoice) -> tuple[FittedModel, FittedModel]:
     """(full model, model after the requested reduction) of a study's design."""
     design = design_with_response(session, study, choice.response)
-    full = fit_model(design, "angle", _model_spec(choice.model), alpha=choice.alpha,
-                     ss_type=choice.ss_type)
+    spec = checked_model(choice.model, len(design.factors), ("query", "model"))
+    full = fit_model(design, "angle", spec, alpha=choice.alpha, ss_type=choice.ss_type)
     final = full
     if choice.reduce == "backward":
         final = reduce_backward(full, alpha=choice.alpha, hierarchy=choice.hierarchy)
     return full, final
+
+
+def checked_model(model: str, k: int, loc: tuple[str, ...] = ("model",)) -> str | list[str]:
+    """The model spec of ``model`` for ``k`` factors, refused (422) when it cannot be built or
+    would cost too much: more than ``MAX_MODEL_TERMS`` terms or a term above cubic."""
+    spec = _model_spec(model)
+    field = loc[-1]
+    try:
+        terms = model_terms(spec, k)
+    except DoeError as exc:
+        raise InvalidInput(field, exc.message, loc=loc) from None
+    if len(terms) > MAX_MODEL_TERMS:
+        raise InvalidInput(field, f"the model has {len(terms)} terms with {k} factors, more "
+                           f"than the {MAX_MODEL_TERMS} allowed; choose a lower order or fewer "
+                           "factors", loc=loc, allowed={"max_terms": MAX_MODEL_TERMS})
+    degree = max(term_degree(t) for t in terms)
+    if degree > MAX_TERM_DEGREE:
+        raise InvalidInput(field, f"a term of order {degree}; at most {MAX_TERM_DEGREE} "
+                           "(cubic)", loc=loc, allowed={"max_degree": MAX_TERM_DEGREE})
+    return spec
 
 
 def _model_spec(model: str) -> str | list[str]:
@@ -103,18 +134,35 @@ def analyse_table(req: TableAnalysisRequest) -> dict[str, Any]:
     for i, row in enumerate(req.rows):
         for n in [*names, req.response]:
             if n not in row:
-                raise DoeError(f"rows[{i}]", f"row {i + 1} lacks column {n!r}")
+                raise InvalidInput(f"rows[{i}]", f"row {i + 1} lacks column {n!r}",
+                                   loc=("rows", str(i)))
     values = [[float(r[n]) for n in names] for r in req.rows]
     coded = values if req.coded else coded_matrix(factors, values)
+    for i, row_coded in enumerate(coded):
+        for n, c in zip(names, row_coded, strict=True):
+            if not abs(c) <= MAX_CODED_LEVEL:
+                raise InvalidInput(f"rows[{i}].{n}", "lies more than "
+                                   f"{MAX_CODED_LEVEL:g} half-ranges from the centre of the "
+                                   "factor's range", loc=("rows", str(i), n))
     y = [float(r[req.response]) for r in req.rows]
+    for i, v in enumerate(y):
+        if not abs(v) <= MAX_RESPONSE:
+            raise InvalidInput(f"rows[{i}].{req.response}", f"magnitude above {MAX_RESPONSE:g}",
+                               loc=("rows", str(i), req.response))
     out: dict[str, Any] = {}
-    if req.analysis == "screening":
-        res = screening_analysis(coded, y, alpha=req.alpha, factor_names=names)
-        res.factors = factors
-        out["analysis"] = analysis_record("screening", res)
-        return out
-    full = fit_model(coded, y, _model_spec(req.model), factors=factors, response=req.response,
-                     alpha=req.alpha, ss_type=req.ss_type)
+    try:
+        if req.analysis == "screening":
+            res = screening_analysis(coded, y, alpha=req.alpha, factor_names=names)
+            res.factors = factors
+            out["analysis"] = analysis_record("screening", res)
+            return out
+        spec = checked_model(req.model, len(names))
+        full = fit_model(coded, y, spec, factors=factors, response=req.response,
+                         alpha=req.alpha, ss_type=req.ss_type)
+    except DoeError as exc:  # the statistics name their arrays; the request has rows
+        if exc.field in ("y", "coded_X", "X", "responses"):
+            raise InvalidInput("rows", exc.message, loc=("rows",)) from None
+        raise
     final = reduce_backward(full, alpha=req.alpha, hierarchy=req.hierarchy) \
         if req.reduce == "backward" else full
     out["analysis"] = analysis_record("model", final, full)

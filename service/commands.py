@@ -72,6 +72,35 @@ def settings_from_args(args: argparse.Namespace) -> Settings:
 
 
 # -- serve -----------------------------------------------------------------------------------
+def open_store(settings: Settings) -> str | None:
+    """Create (or upgrade) the database and the files folder and check that both take writes;
+    None when they do, else one sentence saying why not."""
+    from sqlalchemy.exc import DatabaseError
+
+    from service.db import Database, storage_reason
+
+    path = settings.db_path
+    try:
+        db = Database(path, settings.busy_timeout_ms)
+        try:
+            db.create_all()
+            writable, reason = db.writable()
+        finally:
+            db.dispose()
+        if not writable:
+            return f"the database {path} does not take writes ({reason})"
+        settings.files_dir.mkdir(parents=True, exist_ok=True)
+        probe = settings.files_dir / ".demcal-write-probe"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except DatabaseError as exc:
+        return f"cannot use the database {path} ({storage_reason(exc)})"
+    except OSError as exc:
+        where = exc.filename or path
+        return f"cannot write {where} ({exc.strerror or exc})"
+    return None
+
+
 @contextmanager
 def running_server(settings: Settings, *, pool: bool = True,
                    sock: socket.socket | None = None) -> Iterator[str]:
@@ -82,10 +111,11 @@ def running_server(settings: Settings, *, pool: bool = True,
     import uvicorn
 
     from service.app import create_app
-    from service.db import Database
     from service.pool import WorkerPool
 
-    Database(settings.db_path, settings.busy_timeout_ms).create_all()
+    problem = open_store(settings)
+    if problem is not None:
+        raise RuntimeError(problem)
     if sock is None:
         sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -117,7 +147,6 @@ def serve_main(args: argparse.Namespace) -> int:
     import uvicorn
 
     from service.app import create_app
-    from service.db import Database
     from service.pool import WorkerPool
 
     settings = settings_from_args(args)
@@ -129,7 +158,10 @@ def serve_main(args: argparse.Namespace) -> int:
         return 2
     logging.basicConfig(level=settings.log_level.upper(),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    Database(settings.db_path, settings.busy_timeout_ms).create_all()
+    problem = open_store(settings)
+    if problem is not None:
+        print(f"demcal serve: error: {problem}", file=sys.stderr)
+        return 2
     pool = WorkerPool(settings)
     pool.start()
     print(f"demcal: database {settings.db_path.resolve()}, {pool.size} local worker(s), "

@@ -10,11 +10,14 @@ from __future__ import annotations
 import logging
 import threading
 
+from sqlalchemy.exc import DatabaseError
+
 from service import queue
 from service.config import Settings
-from service.db import Database
+from service.db import Database, is_storage_error, storage_reason
 
 log = logging.getLogger("demcal.coordinator")
+MAX_BACKOFF_SECONDS = 30.0
 
 
 class Coordinator:
@@ -45,8 +48,29 @@ class Coordinator:
         advance_all(self.db, self.settings)
 
     def _loop(self) -> None:
-        while not self._stop.wait(self.interval):
+        # while the database refuses writes (disk full, read-only file) the pass is retried with
+        # a back-off, and the log says so once, not with a traceback every second
+        delay = self.interval
+        down: str | None = None
+        while not self._stop.wait(delay):
             try:
                 self.tick()
+            except DatabaseError as exc:
+                if not is_storage_error(exc):
+                    log.exception("coordinator pass failed")
+                    continue
+                reason = storage_reason(exc)
+                if down is None:
+                    log.warning("the database refuses writes (%s); the coordinator retries with "
+                                "back-off up to %.0f s", reason, MAX_BACKOFF_SECONDS)
+                down = reason
+                delay = min(max(delay * 2, 1.0), MAX_BACKOFF_SECONDS)
+                continue
             except Exception:
                 log.exception("coordinator pass failed")
+                delay = min(max(delay * 2, 1.0), MAX_BACKOFF_SECONDS)
+                continue
+            if down is not None:
+                log.warning("the database takes writes again; the coordinator goes on")
+                down = None
+            delay = self.interval

@@ -16,6 +16,7 @@ from sqlalchemy.orm import Session
 
 from service.config import Settings
 from service.db import Database
+from service.edge import INT64_MAX
 
 _bearer = HTTPBearer(auto_error=False, description="DEMCAL_API_TOKEN, when the server sets one")
 
@@ -57,7 +58,7 @@ Auth = [Depends(require_token)]
 
 
 # list paging: negative values would reach SQLite as LIMIT -1 (unlimited)
-Skip = Annotated[int, Query(ge=0, description="rows to skip")]
+Skip = Annotated[int, Query(ge=0, le=INT64_MAX, description="rows to skip")]
 Limit = Annotated[int, Query(ge=0, le=1000, description="rows to return, at most 1000")]
 
 # makes a POST safe to repeat: the same key and body return the first answer (200)

@@ -8,6 +8,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from engine.params import DEFAULT_PARAMETERS, ParameterError, validate_parameters
+from service.edge import INT64_MAX
 from service.errors import InvalidInput, NotFound
 from service.models import ParameterSet
 
@@ -17,10 +18,10 @@ def parse_reference(ref: str) -> tuple[str, int | None]:
     name, sep, version = ref.partition("@")
     if not sep:
         return name, None
-    try:
-        return name, int(version)
-    except ValueError:
-        raise InvalidInput("parameter_set", f"bad version in {ref!r}; expected NAME@N") from None
+    if not version.isdigit() or not 1 <= int(version) <= INT64_MAX:
+        raise InvalidInput("parameter_set", f"bad version in {ref!r}; expected NAME@N with N "
+                           "from 1 to 2^63-1")
+    return name, int(version)
 
 
 def get_set(session: Session, ref: str) -> ParameterSet:

@@ -25,7 +25,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import func, select, update
+from sqlalchemy import func, or_, select, update
 from sqlalchemy.orm import Session
 
 from service.db import Database
@@ -76,8 +76,13 @@ def cache_key(kind: str, payload: Mapping[str, Any]) -> str:
 
 
 def request_hash(body: Mapping[str, Any]) -> str:
-    """Hash of a create request, to tell a repeated idempotent request from a different one."""
-    return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
+    """Hash of a create request, to tell a repeated idempotent request from a different one.
+
+    Non-finite numbers never get here (refused at the edge); should one, the hash fails
+    rather than confuse NaN with Infinity (``mode="json"`` dumps both as null).
+    """
+    text = json.dumps(body, sort_keys=True, default=str, allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def _event(session: Session, job_id: int, event: str, worker: str | None = None,
@@ -87,8 +92,12 @@ def _event(session: Session, job_id: int, event: str, worker: str | None = None,
 
 
 def find_result(session: Session, key: str) -> Result | None:
-    """The oldest stored result with this cache key, if any."""
-    q = select(Result).where(Result.cache_key == key).order_by(Result.id).limit(1)
+    """The oldest stored result with this cache key, if any. A stacking result without an
+    angle (stored before such runs counted as failed) is never handed out again."""
+    q = (select(Result)
+         .where(Result.cache_key == key,
+                or_(Result.kind != JobKind.stacking_angle.value, Result.angle_deg.is_not(None)))
+         .order_by(Result.id).limit(1))
     return session.scalar(q)
 
 

@@ -26,6 +26,9 @@ ResponseName = Literal["angle_deg", "silhouette_deg", "height_ratio_angle_deg"]
 StageName = Literal["screening", "steepest_ascent", "box_behnken", "optimum", "confirmation",
                     "done"]
 DecidedStage = Literal["screening", "steepest_ascent", "box_behnken", "optimum"]
+PlotKind = Literal["pareto", "half-normal", "predicted-vs-actual", "residuals-normal",
+                   "residuals-vs-predicted", "residuals-vs-run", "contour", "surface", "path"]
+"""The plots of ``engine.doe.plots`` (its ``PLOT_KINDS``; a test ties the two)."""
 CalibrationStatus = Literal["running", "paused", "succeeded", "failed", "cancelled"]
 MAX_FACTORS = 12
 """Most factors of a design or an analysed table."""

@@ -47,8 +47,12 @@ def result_files(result: Result) -> list[str]:
 
 
 def result_public(result: Result) -> ResultPublic:
+    """A result as the API shows it: its files by name (no server path)."""
     out = ResultPublic.model_validate(result)
     out.files = result_files(result)
+    files = out.payload.get("files")
+    if isinstance(files, dict):
+        out.payload = {**out.payload, "files": {k: Path(str(v)).name for k, v in files.items()}}
     return out
 
 
@@ -59,9 +63,27 @@ def results_of(session: Session, jobs: Sequence[Job]) -> dict[int, Result]:
     return {j.id: rows[j.result_id] for j in jobs if j.result_id in rows}
 
 
+def simulations_public(session: Session, sims: Sequence[Simulation]) -> list[SimulationPublic]:
+    """Many simulations with their jobs and results in two queries (not two per simulation)."""
+    ids = [s.id for s in sims]
+    by_sim: dict[int, list[Job]] = {i: [] for i in ids}
+    for j in session.scalars(select(Job).where(Job.simulation_id.in_(ids)).order_by(Job.id)):
+        by_sim[j.simulation_id].append(j)  # type: ignore[index]
+    rows = {r.id: r for r in session.scalars(
+        select(Result).join(Job, Job.result_id == Result.id)
+        .where(Job.simulation_id.in_(ids)).distinct())}
+    results = {j.id: rows[j.result_id] for jobs in by_sim.values() for j in jobs
+               if j.result_id in rows}
+    return [_simulation_public(s, by_sim[s.id], results) for s in sims]
+
+
 def simulation_public(session: Session, sim: Simulation) -> SimulationPublic:
     jobs = list(session.scalars(select(Job).where(Job.simulation_id == sim.id).order_by(Job.id)))
-    results = results_of(session, jobs)
+    return _simulation_public(sim, jobs, results_of(session, jobs))
+
+
+def _simulation_public(sim: Simulation, jobs: Sequence[Job],
+                       results: dict[int, Result]) -> SimulationPublic:
     angles = [r.angle_deg for j in jobs if (r := results.get(j.id)) and r.angle_deg is not None]
     summary = SimulationSummary(
         n_succeeded=sum(j.status == "succeeded" for j in jobs),

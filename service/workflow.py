@@ -38,7 +38,7 @@ from service.analysis import (
     screening_of,
 )
 from service.config import Settings
-from service.db import Database
+from service.db import Database, is_storage_error
 from service.errors import Conflict, InvalidInput
 from service.models import Calibration, CalibrationDecision, Confirmation, Study, now
 from service.studies import (
@@ -382,7 +382,9 @@ def advance_all(db: Database, settings: Settings | None = None) -> None:
     for cid in ids:
         try:
             advance(db, settings, cid)
-        except Exception:
+        except Exception as exc:
+            if is_storage_error(exc):  # the store, not this calibration: the caller backs off
+                raise
             log.exception("calibration %d: advance failed", cid)
 
 

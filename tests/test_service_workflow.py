@@ -333,7 +333,8 @@ def test_study_analysis_optimum_confirmation_and_table_endpoint(env) -> None:  #
     # the same table, brought by a user, through the stateless endpoint
     rows = [{**row["factors"], "angle": row["angle_deg"]} for row in runs["data"]]
     table = client.post("/v1/analysis", json={"factors": factors, "rows": rows,
-                                              "reduce": "backward", "target": 39.0}).json()
+                                              "reduce": "backward", "target": 39.0},
+                        headers=TOKEN).json()
     assert table["analysis"]["result"]["equation_coded"] == model.equation_coded()
     assert table["optimum"]["chosen"]["predicted"][0] == pytest.approx(39.0, abs=0.01)
 
@@ -343,16 +344,13 @@ def test_every_write_endpoint_needs_the_token(env) -> None:  # type: ignore[no-u
     paths = client.get("/openapi.json").json()["paths"]
     writes = [(m.upper(), path) for path, ops in paths.items() for m in ops
               if m in ("post", "put", "patch", "delete")]
-    assert len(writes) >= 14
+    assert len(writes) >= 14  # /v1/analysis stores nothing but costs CPU: it needs it too
     for method, path in writes:
         url = path.replace("{stage}", "screening")
         for param in ("simulation_id", "job_id", "study_id", "calibration_id"):
             url = url.replace("{" + param + "}", "1")
         for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": "tok"}):
             r = client.request(method, url, json={}, headers=headers)
-            if path == "/v1/analysis":  # stateless: computes, stores nothing
-                assert r.status_code == 422
-                continue
             assert r.status_code == 401, (method, url, headers, r.text)
             assert r.headers.get("www-authenticate") == "Bearer"
     ops = [op["operationId"] for p in paths.values() for op in p.values()]

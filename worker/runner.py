@@ -21,14 +21,23 @@ import uuid
 from typing import Any
 
 from sqlalchemy import select, update
+from sqlalchemy.exc import DatabaseError
 
 from service import queue
 from service.config import Settings
-from service.db import Database
+from service.db import Database, is_storage_error, storage_reason
 from service.models import WorkerRecord, now
 from worker.tasks import PermanentError, run_job
 
 log = logging.getLogger("demcal.worker")
+
+MAX_STORAGE_BACKOFF_SECONDS = 30.0
+
+
+def error_summary(exc: BaseException) -> str:
+    """The error's last line (type and message): what a job's public record shows. The whole
+    traceback, with the server's source paths, goes to the worker's log only."""
+    return "".join(traceback.format_exception_only(type(exc), exc)).strip()[-2000:]
 
 
 class JobAborted(Exception):
@@ -52,6 +61,8 @@ class Worker:
         self._last_renew = 0.0
         self.succeeded = 0
         self.failed = 0
+        self._storage_down: str | None = None  # the reason, while the database refuses us
+        self._storage_delay = 0.0
 
     # -- lifecycle -------------------------------------------------------------------------
     def stop(self, *_: Any) -> None:
@@ -62,19 +73,60 @@ class Worker:
         signal.signal(signal.SIGTERM, self.stop)
         signal.signal(signal.SIGINT, self.stop)
 
+    # -- the database failing (disk full, read-only): wait and retry, one line per change ---
+    def _storage_failed(self, exc: BaseException) -> None:
+        reason = storage_reason(exc)
+        self._storage_delay = min(max(self._storage_delay * 2, 1.0), MAX_STORAGE_BACKOFF_SECONDS)
+        if self._storage_down is None:
+            log.warning("worker %s: the database refuses writes (%s); retrying with back-off "
+                        "up to %.0f s", self.id, reason, MAX_STORAGE_BACKOFF_SECONDS)
+        self._storage_down = reason
+        self._stop.wait(self._storage_delay)
+
+    def _storage_ok(self) -> None:
+        if self._storage_down is not None:
+            log.warning("worker %s: the database takes writes again", self.id)
+        self._storage_down, self._storage_delay = None, 0.0
+
+    def _start(self) -> bool:
+        """Create the tables and record this worker, waiting while the database fails."""
+        while not self._stop.is_set():
+            try:
+                self.db.create_all()
+                self._record(state="warming")
+                self._storage_ok()
+                return True
+            except DatabaseError as exc:
+                if not is_storage_error(exc):
+                    raise
+                self._storage_failed(exc)
+        return False
+
     def run(self, max_jobs: int | None = None, exit_when_idle: bool = False) -> int:
-        """Warm up, then work until stopped; returns the number of jobs finished."""
-        self.db.create_all()
-        self._record(state="warming")
+        """Warm up, then work until stopped; returns the number of jobs finished.
+
+        While the database refuses writes (full disk, read-only file, lock timeout) the worker
+        waits with a back-off instead of failing, and goes on when it takes writes again.
+        """
+        done = 0
+        if not self._start():
+            self.db.dispose()
+            return done
         beat = threading.Thread(target=self._beat_loop, name="heartbeat", daemon=True)
         beat.start()
         if self.settings.warm_up:
             self._warm_up()
-        self._record(state="idle")
-        done = 0
         try:
+            self._record(state="idle")
             while not self._stop.is_set():
-                job = queue.claim(self.db, self.id, self.settings.lease_seconds)
+                try:
+                    job = queue.claim(self.db, self.id, self.settings.lease_seconds)
+                    self._storage_ok()
+                except DatabaseError as exc:
+                    if not is_storage_error(exc):
+                        raise
+                    self._storage_failed(exc)
+                    continue
                 if job is None:
                     if exit_when_idle:
                         break
@@ -84,10 +136,17 @@ class Worker:
                 done += 1
                 if max_jobs is not None and done >= max_jobs:
                     break
+        except DatabaseError as exc:
+            if not is_storage_error(exc):
+                raise
         finally:
             self._stop.set()
             beat.join(timeout=5)
-            self._record(state="stopped", current_job_id=None)
+            try:
+                self._record(state="stopped", current_job_id=None)
+            except DatabaseError as exc:
+                log.warning("worker %s: could not record its stop (%s)", self.id,
+                            storage_reason(exc))
             self.db.dispose()
         return done
 
@@ -116,23 +175,49 @@ class Worker:
                 queue.release(self.db, job)
             log.info("job %d aborted", job.id)
         except PermanentError as exc:
-            queue.fail(self.db, job, str(exc), retryable=False, retry=self.retry)
+            reason = str(exc)
+            log.warning("job %d attempt %d failed for good: %s", job.id, job.attempt, reason)
+            self._store(job, lambda: queue.fail(self.db, job, reason, retryable=False,
+                                                retry=self.retry))
             self.failed += 1
-        except Exception:
-            status = queue.fail(self.db, job, traceback.format_exc(), retry=self.retry)
-            log.warning("job %d attempt %d failed -> %s", job.id, job.attempt, status)
+        except Exception as exc:
+            log.warning("job %d attempt %d failed", job.id, job.attempt, exc_info=True)
+            summary = error_summary(exc)
+            status = self._store(job, lambda: queue.fail(self.db, job, summary,
+                                                         retry=self.retry))
+            log.warning("job %d attempt %d -> %s", job.id, job.attempt, status)
             self.failed += 1
         else:
             try:
-                queue.complete(self.db, job, outcome.payload, angle_deg=outcome.angle_deg,
-                               files_dir=outcome.files_dir, wall_s=outcome.wall_s)
+                self._store(job, lambda: queue.complete(
+                    self.db, job, outcome.payload, angle_deg=outcome.angle_deg,
+                    files_dir=outcome.files_dir, wall_s=outcome.wall_s))
                 self.succeeded += 1
             except queue.LeaseLost:
                 log.warning("job %d finished after its lease was lost; result dropped", job.id)
         finally:
             with self._job_lock:
                 self._job = None
-            self._record(state="idle", current_job_id=None)
+            self._store(None, lambda: self._record(state="idle", current_job_id=None))
+
+    def _store(self, job: queue.ClaimedJob | None, write: Any) -> Any:
+        """Run ``write`` (one transaction), retrying while the database refuses writes, until
+        the job's lease would have expired (then the queue reclaims the job anyway)."""
+        deadline = time.monotonic() + self.settings.lease_seconds
+        while True:
+            try:
+                out = write()
+                self._storage_ok()
+                return out
+            except DatabaseError as exc:
+                if not is_storage_error(exc):
+                    raise
+                self._storage_failed(exc)
+                if self._stop.is_set() or time.monotonic() > deadline:
+                    if job is not None:
+                        log.warning("job %d: its outcome could not be stored; the queue will "
+                                    "retry it once its lease expires", job.id)
+                    return None
 
     def _progress(self, report: dict[str, Any]) -> None:
         """Engine progress callback: throttled store + lease renewal; aborts when told to."""
@@ -173,7 +258,15 @@ class Worker:
                         if self._job is job:
                             self._lost.set()
                 self._record()
-            except Exception:  # keep beating through a transient lock timeout
+            except DatabaseError as exc:  # keep beating through a full disk or a lock timeout
+                if is_storage_error(exc):
+                    if self._storage_down is None:
+                        log.warning("worker %s: heartbeat not stored (%s)", self.id,
+                                    storage_reason(exc))
+                    self._storage_down = storage_reason(exc)
+                else:
+                    log.exception("heartbeat failed")
+            except Exception:
                 log.exception("heartbeat failed")
 
     def _record(self, state: str | None = None, **fields: Any) -> None:

@@ -7,7 +7,9 @@ cancel) can be exercised and monitored end to end without a simulation.
 
 from __future__ import annotations
 
+import math
 import os
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -20,7 +22,34 @@ ProgressCallback = Callable[[dict[str, Any]], None]
 
 
 class PermanentError(RuntimeError):
-    """A failure that retrying cannot fix (bad parameters, unknown job kind)."""
+    """A failure that retrying cannot fix (bad parameters, unknown job kind, a pile that cannot
+    be measured: the same seed gives the same pile)."""
+
+
+def unmeasurable(payload: dict[str, Any]) -> str | None:
+    """Why a stacking result has no usable angle (None when it has one).
+
+    An empty plate or a pile whose flanks could not be fitted gives a NaN or missing angle; such
+    a run is a failure with this reason, not a success without a value.
+    """
+    angle = payload.get("angle_deg")
+    n = payload.get("n_in_pile")
+    if isinstance(n, int) and n <= 0:
+        return "no nuts stayed on the plate, so there is no pile to measure"
+    if not isinstance(angle, (int, float)) or not math.isfinite(angle):
+        return f"the pile's angle could not be measured (angle {angle!r}, {n} nuts in the pile)"
+    return None
+
+
+def finite_json(value: Any) -> Any:
+    """A result record with non-finite numbers as None: the store's JSON must stay valid."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: finite_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite_json(v) for v in value]
+    return value
 
 
 @dataclass
@@ -49,6 +78,8 @@ def run_stacking_angle(job: ClaimedJob, progress: ProgressCallback, files_root: 
 
     p = job.payload
     out_dir = files_root / "jobs" / f"{job.id}-{job.attempt}"
+    for earlier in range(1, job.attempt):  # folders of attempts killed or failed before this
+        shutil.rmtree(files_root / "jobs" / f"{job.id}-{earlier}", ignore_errors=True)
     out_dir.mkdir(parents=True, exist_ok=True)
 
     def on_progress(report: Any) -> None:
@@ -63,7 +94,13 @@ def run_stacking_angle(job: ClaimedJob, progress: ProgressCallback, files_root: 
     except ParameterError as exc:
         raise PermanentError(str(exc)) from exc
     wall = time.perf_counter() - t0
-    return Outcome(payload=result.model_dump(mode="json"), angle_deg=float(result.angle_deg),
+    payload = result.model_dump(mode="json")
+    reason = unmeasurable(payload)
+    if reason is not None:
+        raise PermanentError(reason)
+    # files by their names inside the job's folder: a public read shows no server path
+    payload["files"] = {k: Path(v).name for k, v in (payload.get("files") or {}).items()}
+    return Outcome(payload=finite_json(payload), angle_deg=float(result.angle_deg),
                    files_dir=str(out_dir.resolve()), wall_s=wall)
 
 

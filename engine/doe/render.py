@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from decimal import ROUND_HALF_EVEN, Decimal
+from decimal import ROUND_HALF_EVEN, Decimal, localcontext
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -24,6 +24,8 @@ def round_decimal(x: float, decimals: int | None = None, significant: int | None
     prints the same whatever the run order; ties then go to the even digit (2.285 -> 2.28,
     as the study prints). Give ``decimals`` or ``significant``.
     """
+    if not math.isfinite(float(x)):
+        return str(float(x))
     d = Decimal(f"{float(x):.10g}")
     if significant is not None:
         if d == 0:
@@ -32,7 +34,9 @@ def round_decimal(x: float, decimals: int | None = None, significant: int | None
         q = d.quantize(Decimal(1).scaleb(exp), rounding=ROUND_HALF_EVEN)
         return format(q, "f")
     assert decimals is not None
-    q = d.quantize(Decimal(1).scaleb(-decimals), rounding=ROUND_HALF_EVEN)
+    with localcontext() as ctx:  # a huge value has more digits than the default 28
+        ctx.prec = max(ctx.prec, d.adjusted() + decimals + 2)
+        q = d.quantize(Decimal(1).scaleb(-decimals), rounding=ROUND_HALF_EVEN)
     out = format(q, "f")
     return "0" + out[2:] if out.startswith("-0") and q == 0 else out
 

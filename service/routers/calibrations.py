@@ -11,6 +11,7 @@ from sqlalchemy.orm import Session
 
 from service import queue, workflow
 from service.deps import DB, Auth, CurrentSettings, IdempotencyKey, Limit, ReadSession, Skip
+from service.edge import Id
 from service.models import Calibration, CalibrationDecision, Study
 from service.parameters import resolve
 from service.studies import run_rows
@@ -19,6 +20,7 @@ from service.study_schemas import (
     CalibrationPublic,
     CalibrationReport,
     CalibrationsPublic,
+    DecidedStage,
     DecisionOverride,
     DecisionPublic,
 )
@@ -131,13 +133,13 @@ def list_calibrations(session: ReadSession, skip: Skip = 0,
 
 
 @router.get("/calibrations/{calibration_id}", response_model=CalibrationPublic)
-def get_calibration(calibration_id: int, session: ReadSession) -> CalibrationPublic:
+def get_calibration(calibration_id: Id, session: ReadSession) -> CalibrationPublic:
     """Status, stage, the stage studies, every decision (superseded ones flagged), summary."""
     return calibration_public(session, _get(session, calibration_id))
 
 
 @router.get("/calibrations/{calibration_id}/decisions", response_model=list[DecisionPublic])
-def list_calibration_decisions(calibration_id: int,
+def list_calibration_decisions(calibration_id: Id,
                                session: ReadSession) -> list[DecisionPublic]:
     """Every decision with the full evidence it was made on."""
     _get(session, calibration_id)
@@ -148,7 +150,8 @@ def list_calibration_decisions(calibration_id: int,
 
 @router.post("/calibrations/{calibration_id}/decisions/{stage}", response_model=DecisionPublic,
              dependencies=Auth)
-def override_calibration_decision(calibration_id: int, stage: str, body: DecisionOverride,
+def override_calibration_decision(calibration_id: Id, stage: DecidedStage,
+                                  body: DecisionOverride,
                                   db: DB, settings: CurrentSettings) -> DecisionPublic:
     """Replace a decision (screening, steepest_ascent, box_behnken, optimum) and continue from
     it; later stages are superseded and redone (identical runs are reused)."""
@@ -160,7 +163,7 @@ def override_calibration_decision(calibration_id: int, stage: str, body: Decisio
 
 @router.post("/calibrations/{calibration_id}/continue", response_model=CalibrationPublic,
              dependencies=Auth)
-def continue_calibration(calibration_id: int, db: DB) -> CalibrationPublic:
+def continue_calibration(calibration_id: Id, db: DB) -> CalibrationPublic:
     """Resume a calibration paused for review (or failed, after its runs were retried)."""
     with db.write_session() as session:
         cal = _get(session, calibration_id)
@@ -170,7 +173,7 @@ def continue_calibration(calibration_id: int, db: DB) -> CalibrationPublic:
 
 @router.post("/calibrations/{calibration_id}/cancel", response_model=CalibrationPublic,
              dependencies=Auth)
-def cancel_calibration(calibration_id: int, db: DB) -> CalibrationPublic:
+def cancel_calibration(calibration_id: Id, db: DB) -> CalibrationPublic:
     """Stop the calibration and cancel its unfinished runs."""
     with db.write_session() as session:
         cal = _get(session, calibration_id)
@@ -179,7 +182,7 @@ def cancel_calibration(calibration_id: int, db: DB) -> CalibrationPublic:
 
 
 @router.get("/calibrations/{calibration_id}/report", response_model=CalibrationReport)
-def get_calibration_report(calibration_id: int, session: ReadSession) -> CalibrationReport:
+def get_calibration_report(calibration_id: Id, session: ReadSession) -> CalibrationReport:
     """The study-form report: screening ANOVA, steepest-ascent table, Box-Behnken table and
     ANOVA (full and reduced), equations, optimum, confirmation; as data and as text."""
     cal = _get(session, calibration_id)

@@ -10,6 +10,7 @@ from sqlalchemy import func, select
 
 from service import queue
 from service.deps import DB, Auth, CurrentSettings, Limit, ReadSession, Skip
+from service.edge import Id
 from service.errors import NotFound
 from service.models import Job, JobEvent, JobKind, Result
 from service.schemas import (
@@ -43,13 +44,13 @@ def _job(session: ReadSession, job_id: int) -> Job:
 
 
 @router.get("/jobs/{job_id}", response_model=JobPublic)
-def get_job(job_id: int, session: ReadSession) -> JobPublic:
+def get_job(job_id: Id, session: ReadSession) -> JobPublic:
     """One job: status, attempts, lease, latest progress."""
     return job_public(_job(session, job_id))
 
 
 @router.get("/jobs/{job_id}/events", response_model=JobEventsPublic)
-def get_job_events(job_id: int, session: ReadSession) -> JobEventsPublic:
+def get_job_events(job_id: Id, session: ReadSession) -> JobEventsPublic:
     """The job's history: queued, claimed, lease expired, retried, succeeded, ..."""
     _job(session, job_id)
     rows = session.scalars(select(JobEvent).where(JobEvent.job_id == job_id)
@@ -66,7 +67,7 @@ def _result(session: ReadSession, job: Job) -> Result:
 
 
 @router.get("/jobs/{job_id}/result", response_model=ResultPublic)
-def get_job_result(job_id: int, session: ReadSession) -> ResultPublic:
+def get_job_result(job_id: Id, session: ReadSession) -> ResultPublic:
     """The result a succeeded job computed or reused."""
     return result_public(_result(session, _job(session, job_id)))
 
@@ -91,13 +92,13 @@ def png_of(result: Result) -> FileResponse:
 
 @router.get("/jobs/{job_id}/pile.png", response_class=FileResponse,
             responses={200: {"content": {"image/png": {}}}})
-def get_job_png(job_id: int, session: ReadSession) -> FileResponse:
+def get_job_png(job_id: Id, session: ReadSession) -> FileResponse:
     """Side view of the pile of a finished stacking-angle job."""
     return png_of(_result(session, _job(session, job_id)))
 
 
 @router.post("/jobs/{job_id}/cancel", response_model=JobPublic, dependencies=Auth)
-def cancel_job(job_id: int, db: DB) -> JobPublic:
+def cancel_job(job_id: Id, db: DB) -> JobPublic:
     """Cancel a queued job, or a running one (it stops at its next heartbeat or report)."""
     with db.write_session() as session:
         job = _job(session, job_id)

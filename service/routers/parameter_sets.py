@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, status
+from typing import Annotated
+
+from fastapi import APIRouter, Path, status
 from sqlalchemy import func, select
 
 from engine.params import PARAMETER_SPECS, ParameterError, validate_parameters
 from service.deps import DB, Auth, ReadSession
+from service.edge import INT64_MAX
 from service.errors import Conflict, InvalidInput
 from service.models import ParameterSet
 from service.parameters import get_set
@@ -72,13 +75,15 @@ def create_parameter_set(body: ParameterSetCreate, db: DB) -> ParameterSetPublic
 
 
 @router.get("/parameter-sets/{name}", response_model=ParameterSetPublic)
-def get_parameter_set(name: str, session: ReadSession) -> ParameterSetPublic:
+def get_parameter_set(name: Annotated[str, Path(max_length=120)],
+                      session: ReadSession) -> ParameterSetPublic:
     """The newest version of a set (or ``name@version``)."""
     return ParameterSetPublic.model_validate(get_set(session, name))
 
 
 @router.get("/parameter-sets/{name}/versions/{version}", response_model=ParameterSetPublic)
-def get_parameter_set_version(name: str, version: int,
+def get_parameter_set_version(name: Annotated[str, Path(max_length=100)],
+                              version: Annotated[int, Path(ge=1, le=INT64_MAX)],
                               session: ReadSession) -> ParameterSetPublic:
     """One version of a set."""
     return ParameterSetPublic.model_validate(get_set(session, f"{name}@{version}"))

@@ -2,18 +2,28 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Response, status
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Response, status
 from fastapi.responses import FileResponse
 from sqlalchemy import func, select
 
 from service import queue
 from service.deps import DB, Auth, CurrentSettings, IdempotencyKey, Limit, ReadSession, Skip
+from service.edge import Id
 from service.errors import NotFound
 from service.models import Job, Simulation
 from service.parameters import resolve
 from service.schemas import ResultsPublic, SimulationCreate, SimulationPublic, SimulationsPublic
 from service.submit import resolve_model, submit_stacking
-from service.views import earlier_request, fetch, result_public, results_of, simulation_public
+from service.views import (
+    earlier_request,
+    fetch,
+    result_public,
+    results_of,
+    simulation_public,
+    simulations_public,
+)
 
 router = APIRouter(tags=["simulations"])
 
@@ -52,7 +62,7 @@ def list_simulations(session: ReadSession, skip: Skip = 0, limit: Limit = 100) -
     total = session.scalar(select(func.count()).select_from(Simulation)) or 0
     rows = session.scalars(select(Simulation).order_by(Simulation.id.desc())
                            .offset(skip).limit(limit)).all()
-    return SimulationsPublic(data=[simulation_public(session, s) for s in rows], count=total)
+    return SimulationsPublic(data=simulations_public(session, rows), count=total)
 
 
 def _get(session: ReadSession, simulation_id: int) -> Simulation:
@@ -60,13 +70,13 @@ def _get(session: ReadSession, simulation_id: int) -> Simulation:
 
 
 @router.get("/simulations/{simulation_id}", response_model=SimulationPublic)
-def get_simulation(simulation_id: int, session: ReadSession) -> SimulationPublic:
+def get_simulation(simulation_id: Id, session: ReadSession) -> SimulationPublic:
     """Status of every replicate (with its progress) and the summary of finished ones."""
     return simulation_public(session, _get(session, simulation_id))
 
 
 @router.get("/simulations/{simulation_id}/results", response_model=ResultsPublic)
-def get_simulation_results(simulation_id: int, session: ReadSession) -> ResultsPublic:
+def get_simulation_results(simulation_id: Id, session: ReadSession) -> ResultsPublic:
     """The engine's result record of each finished replicate, in seed order."""
     _get(session, simulation_id)
     jobs = list(session.scalars(select(Job).where(Job.simulation_id == simulation_id)
@@ -78,8 +88,8 @@ def get_simulation_results(simulation_id: int, session: ReadSession) -> ResultsP
 
 @router.get("/simulations/{simulation_id}/pile.png", response_class=FileResponse,
             responses={200: {"content": {"image/png": {}}}})
-def get_simulation_png(simulation_id: int, session: ReadSession,
-                       replicate: int = 0) -> FileResponse:
+def get_simulation_png(simulation_id: Id, session: ReadSession,
+                       replicate: Annotated[int, Query(ge=0, le=99)] = 0) -> FileResponse:
     """Side view of the pile (with the fitted flank lines) of one finished replicate."""
     _get(session, simulation_id)
     jobs = list(session.scalars(select(Job).where(Job.simulation_id == simulation_id)
@@ -96,7 +106,7 @@ def get_simulation_png(simulation_id: int, session: ReadSession,
 
 @router.post("/simulations/{simulation_id}/cancel", response_model=SimulationPublic,
              dependencies=Auth)
-def cancel_simulation(simulation_id: int, db: DB) -> SimulationPublic:
+def cancel_simulation(simulation_id: Id, db: DB) -> SimulationPublic:
     """Cancel the replicates not yet finished (running ones stop at their next report)."""
     with db.write_session() as session:
         sim = _get(session, simulation_id)

@@ -18,14 +18,14 @@ from service.analysis import (
     confirmation_of,
     fit_of,
     optimum_of,
-    plot_kinds,
     plot_png,
     reference_point,
     screening_of,
 )
 from service.deps import DB, Auth, CurrentSettings, IdempotencyKey, Limit, ReadSession, Skip
+from service.edge import Id, QueryId
 from service.errors import Conflict, InvalidInput, NotFound
-from service.models import Confirmation, Job, Study, StudyRun
+from service.models import Confirmation, Job, Result, Study, StudyRun
 from service.studies import (
     PlannedRun,
     add_runs,
@@ -40,11 +40,13 @@ from service.studies import (
     validate_point,
 )
 from service.study_schemas import (
+    MAX_FACTORS,
     AnalysisPublic,
     ConfirmationCreate,
     ConfirmationPublic,
     ModelChoice,
     OptimumRequest,
+    PlotKind,
     ResponseName,
     StudiesPublic,
     StudyCreate,
@@ -72,7 +74,7 @@ def create_study_endpoint(body: StudyCreate, db: DB, settings: CurrentSettings,
 
 
 @router.get("/studies", response_model=StudiesPublic)
-def list_studies(session: ReadSession, calibration_id: int | None = None, skip: Skip = 0,
+def list_studies(session: ReadSession, calibration_id: QueryId | None = None, skip: Skip = 0,
                  limit: Limit = 100) -> StudiesPublic:
     """Studies, newest first (``calibration_id``: the stages of one calibration)."""
     q = select(Study)
@@ -86,13 +88,13 @@ def list_studies(session: ReadSession, calibration_id: int | None = None, skip: 
 
 
 @router.get("/studies/{study_id}", response_model=StudyPublic, name="get_study")
-def get_study_endpoint(study_id: int, session: ReadSession) -> StudyPublic:
+def get_study_endpoint(study_id: Id, session: ReadSession) -> StudyPublic:
     """A study: design record, run counts by status, overall status."""
     return study_public(session, get_study(session, study_id))
 
 
 @router.get("/studies/{study_id}/runs", response_model=StudyRunsPublic)
-def list_study_runs(study_id: int, session: ReadSession,
+def list_study_runs(study_id: Id, session: ReadSession,
                     response: ResponseName = "angle_deg") -> StudyRunsPublic:
     """The run sheet in run order: coded and natural levels, seed, job status, response."""
     study = get_study(session, study_id)
@@ -107,7 +109,7 @@ def list_study_runs(study_id: int, session: ReadSession,
 
 
 @router.get("/studies/{study_id}/screening", response_model=AnalysisPublic)
-def get_study_screening(study_id: int, session: ReadSession,
+def get_study_screening(study_id: Id, session: ReadSession,
                         alpha: Annotated[float, Query(gt=0, lt=1)] = 0.05,
                         method: Literal["auto", "anova", "lenth"] = "auto",
                         response: ResponseName = "angle_deg") -> AnalysisPublic:
@@ -117,7 +119,7 @@ def get_study_screening(study_id: int, session: ReadSession,
 
 
 @router.get("/studies/{study_id}/analysis", response_model=AnalysisPublic)
-def get_study_analysis(study_id: int, session: ReadSession,
+def get_study_analysis(study_id: Id, session: ReadSession,
                        choice: Annotated[ModelChoice, Query()]) -> AnalysisPublic:
     """Regression and ANOVA (lack of fit, fit statistics, coefficients, equations); with
     ``reduce=backward`` the reduced model, the full one alongside."""
@@ -126,7 +128,8 @@ def get_study_analysis(study_id: int, session: ReadSession,
 
 
 @router.get("/studies/{study_id}/ascent", response_model=AnalysisPublic)
-def get_study_ascent(study_id: int, session: ReadSession, target: float = 39.59,
+def get_study_ascent(study_id: Id, session: ReadSession,
+                     target: Annotated[float, Query(allow_inf_nan=False)] = 39.59,
                      response: ResponseName = "angle_deg") -> AnalysisPublic:
     """The steepest-ascent table and the step nearest ``target`` with the next design's levels."""
     plan, y, choice = ascent_of(session, get_study(session, study_id), target, response)
@@ -136,7 +139,7 @@ def get_study_ascent(study_id: int, session: ReadSession, target: float = 39.59,
 
 
 @router.get("/studies/{study_id}/optimum", response_model=AnalysisPublic)
-def get_study_optimum(study_id: int, session: ReadSession,
+def get_study_optimum(study_id: Id, session: ReadSession,
                       req: Annotated[OptimumRequest, Query()]) -> AnalysisPublic:
     """Settings inside the design region predicted to hit ``target`` and the one chosen."""
     _, model = fit_of(session, get_study(session, study_id), req)
@@ -193,7 +196,7 @@ def add_confirmation(session: ReadSession, settings: CurrentSettings, study: Stu
 
 @router.post("/studies/{study_id}/confirmations", response_model=ConfirmationPublic,
              status_code=status.HTTP_201_CREATED, dependencies=Auth)
-def create_confirmation(study_id: int, body: ConfirmationCreate, db: DB,
+def create_confirmation(study_id: Id, body: ConfirmationCreate, db: DB,
                         settings: CurrentSettings) -> ConfirmationPublic:
     """Confirmation runs at a point of the fitted model; the verdict when they finish."""
     with db.write_session() as session:
@@ -204,7 +207,7 @@ def create_confirmation(study_id: int, body: ConfirmationCreate, db: DB,
 
 @router.get("/studies/{study_id}/confirmations/{confirmation_id}",
             response_model=ConfirmationPublic)
-def get_confirmation(study_id: int, confirmation_id: int,
+def get_confirmation(study_id: Id, confirmation_id: Id,
                      session: ReadSession) -> ConfirmationPublic:
     """The runs, the prediction interval of their mean, observed mean and sd, verdict."""
     study = get_study(session, study_id)
@@ -216,14 +219,13 @@ def get_confirmation(study_id: int, confirmation_id: int,
 
 @router.get("/studies/{study_id}/plots/{kind}.png", responses={200: {"content":
             {"image/png": {}}}}, response_class=Response)
-def get_study_plot(study_id: int, kind: str, session: ReadSession,
+def get_study_plot(study_id: Id, kind: PlotKind, session: ReadSession,
                    choice: Annotated[ModelChoice, Query()],
-                   target: float | None = None, x: int = 0, y: int = 1) -> Response:
+                   target: Annotated[float | None, Query(allow_inf_nan=False)] = None,
+                   x: Annotated[int, Query(ge=0, le=MAX_FACTORS - 1)] = 0,
+                   y: Annotated[int, Query(ge=0, le=MAX_FACTORS - 1)] = 1) -> Response:
     """A plot: pareto, half-normal, predicted-vs-actual, residuals-normal,
     residuals-vs-predicted, residuals-vs-run, contour, surface (factors ``x``, ``y``), path."""
-    if kind not in plot_kinds():
-        raise InvalidInput("kind", f"unknown plot; choose from {', '.join(plot_kinds())}",
-                           loc=("path", "kind"))
     study = get_study(session, study_id)
     if kind == "path":
         plan, resp, pick = ascent_of(session, study, target or 0.0, choice.response)
@@ -242,7 +244,7 @@ def get_study_plot(study_id: int, kind: str, session: ReadSession,
 
 
 @router.post("/studies/{study_id}/cancel", response_model=StudyPublic, dependencies=Auth)
-def cancel_study(study_id: int, db: DB) -> StudyPublic:
+def cancel_study(study_id: Id, db: DB) -> StudyPublic:
     """Cancel the study's unfinished runs."""
     with db.write_session() as session:
         study = get_study(session, study_id)
@@ -251,9 +253,18 @@ def cancel_study(study_id: int, db: DB) -> StudyPublic:
         return study_public(session, study)
 
 
+def _unmeasured(session: ReadSession, job: Job) -> bool:
+    if job.status != "succeeded" or job.result_id is None:
+        return False
+    result = session.get(Result, job.result_id)
+    return result is not None and result.kind == "stacking_angle" and result.angle_deg is None
+
+
 @router.post("/studies/{study_id}/retry", response_model=StudyPublic, dependencies=Auth)
-def retry_study_runs(study_id: int, db: DB, settings: CurrentSettings) -> StudyPublic:
-    """Queue a new job for every failed or cancelled run (same parameters and seed)."""
+def retry_study_runs(study_id: Id, db: DB, settings: CurrentSettings) -> StudyPublic:
+    """Queue a new job for every failed or cancelled run (same parameters and seed), and for
+    a run that succeeded without a measured angle (stored before such runs counted as
+    failed)."""
     from service.submit import submit_stacking
 
     with db.write_session() as session:
@@ -264,7 +275,8 @@ def retry_study_runs(study_id: int, db: DB, settings: CurrentSettings) -> StudyP
         req = study.request
         for run in runs:
             job = session.get(Job, run.job_id)
-            if job is not None and job.status in ("failed", "cancelled"):
+            if job is not None and (job.status in ("failed", "cancelled") or _unmeasured(session,
+                                                                                        job)):
                 new = submit_stacking(session, settings, run.parameters, study.preset, run.seed,
                                       force=bool(req.get("force")), model=req.get("model"),
                                       overrides=req.get("overrides"))

@@ -29,12 +29,15 @@ def _alive_after(settings: CurrentSettings) -> float:
 
 @router.get("/health", response_model=HealthPublic)
 def get_health(session: ReadSession, db: DB, settings: CurrentSettings) -> HealthPublic:
-    """Liveness and what this server is: versions, database file, auth on/off, live workers."""
+    """Liveness and what this server is: versions, database file name and whether it takes
+    writes (``degraded`` when it does not: disk full, read-only), auth on/off, live workers."""
     alive = session.scalar(select(func.count()).select_from(WorkerRecord).where(
         WorkerRecord.heartbeat_at >= _alive_after(settings), WorkerRecord.state != "stopped"))
-    return HealthPublic(status="ok", version=__version__, engine_version=ENGINE_VERSION,
-                        database=str(db.path), auth=settings.token is not None,
-                        workers_alive=alive or 0)
+    writable, reason = db.writable()
+    return HealthPublic(status="ok" if writable else "degraded", version=__version__,
+                        engine_version=ENGINE_VERSION, database=db.path.name,
+                        database_writable=writable, database_error=reason,
+                        auth=settings.token is not None, workers_alive=alive or 0)
 
 
 @router.get("/queue", response_model=QueuePublic)
@@ -49,16 +52,22 @@ def get_queue(session: ReadSession) -> QueuePublic:
 @router.get("/workers", response_model=WorkersPublic)
 def list_workers(session: ReadSession, settings: CurrentSettings,
                  include_stopped: bool = False) -> WorkersPublic:
-    """Workers by their last heartbeat; ``alive`` when it is recent."""
+    """Workers by their last heartbeat; ``alive`` when it is recent. A worker that stopped
+    beating without stopping (killed, its machine gone) shows as ``lost``, holding no job."""
     q = select(WorkerRecord)
     if not include_stopped:
         q = q.where(WorkerRecord.state != "stopped")
     rows = session.scalars(q.order_by(WorkerRecord.started_at)).all()
     cut = _alive_after(settings)
-    data = [WorkerPublic.model_validate({**{c: getattr(w, c) for c in (
-        "id", "hostname", "pid", "state", "current_job_id", "jobs_succeeded", "jobs_failed",
-        "engine_version", "started_at", "heartbeat_at")}, "alive": w.heartbeat_at >= cut})
-        for w in rows]
+    data = []
+    for w in rows:
+        alive = w.heartbeat_at >= cut
+        fields = {c: getattr(w, c) for c in (
+            "id", "hostname", "pid", "state", "current_job_id", "jobs_succeeded", "jobs_failed",
+            "engine_version", "started_at", "heartbeat_at")}
+        if not alive and w.state != "stopped":  # it stopped beating without saying so
+            fields.update(state="lost", current_job_id=None)
+        data.append(WorkerPublic.model_validate({**fields, "alive": alive}))
     return WorkersPublic(data=data, count=len(data))
 
 
