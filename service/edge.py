@@ -1,9 +1,10 @@
 """The rules every request meets before a router sees it, in one place.
 
 - A request body is at most ``Settings.max_body_bytes`` (413 otherwise), read or declared.
-- A JSON body holds no non-finite number (``NaN``, ``Infinity``, or a literal such as ``1e400``
-  that overflows to infinity): Python's JSON parser accepts them, but they can neither be stored
-  (SQLite's JSON functions refuse them) nor sent back. The 422 names the first such field.
+- A JSON body is valid JSON (UTF-8) and holds no non-finite number (``NaN``, ``Infinity``, or
+  a literal such as ``1e400`` that overflows to infinity): Python's JSON parser accepts them,
+  but they can neither be stored (SQLite's JSON functions refuse them) nor sent back. The 422
+  names the first such field.
 - Integers that reach the store are bounded to SQLite's signed 64-bit range (:data:`Id`,
   :data:`Int64`); the schemas use these types for every id, path, query and body integer.
 - Answers never carry a non-finite number either (:class:`FiniteJSONResponse`): a computed
@@ -137,8 +138,9 @@ class EdgeMiddleware:
         except RecursionError:
             return _json_error(422, [{"loc": ["body"], "type": "json_invalid", "field": "body",
                                       "msg": "JSON nested too deeply"}])[1]
-        except ValueError:
-            return None  # not JSON: FastAPI answers it (422 json_invalid)
+        except ValueError as exc:  # also bytes that are not UTF-8 (FastAPI would say 400)
+            return _json_error(422, [{"loc": ["body"], "type": "json_invalid", "field": "body",
+                                      "msg": f"the body is not valid JSON: {exc}"[:300]}])[1]
         first = next(non_finite(parsed), None)
         if first is None:
             return None

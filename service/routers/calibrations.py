@@ -100,7 +100,9 @@ def _summary(session: Session, cal: Calibration) -> dict[str, Any]:
 
 
 @router.post("/calibrations", response_model=CalibrationPublic,
-             status_code=status.HTTP_201_CREATED, dependencies=Auth)
+             status_code=status.HTTP_201_CREATED, dependencies=Auth,
+             responses={200: {"model": CalibrationPublic,
+                              "description": "replay of an earlier request (same key)"}})
 def create_calibration(body: CalibrationCreate, db: DB, settings: CurrentSettings,
                        response: Response,
                        idempotency_key: IdempotencyKey = None) -> CalibrationPublic:

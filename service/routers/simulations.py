@@ -29,7 +29,8 @@ router = APIRouter(tags=["simulations"])
 
 @router.post("/simulations", response_model=SimulationPublic,
              status_code=status.HTTP_201_CREATED, dependencies=Auth,
-             responses={200: {"description": "replay of an earlier request (same key)"}})
+             responses={200: {"model": SimulationPublic,
+                              "description": "replay of an earlier request (same key)"}})
 def create_simulation(body: SimulationCreate, db: DB, settings: CurrentSettings,
                       response: Response,
                       idempotency_key: IdempotencyKey = None) -> SimulationPublic:

@@ -57,7 +57,9 @@ from service.views import aggregate_status, earlier_request
 
 router = APIRouter(tags=["studies"])
 @router.post("/studies", response_model=StudyPublic, status_code=status.HTTP_201_CREATED,
-             dependencies=Auth, name="create_study")
+             dependencies=Auth, name="create_study",
+             responses={200: {"model": StudyPublic,
+                              "description": "replay of an earlier request (same key)"}})
 def create_study_endpoint(body: StudyCreate, db: DB, settings: CurrentSettings,
                           response: Response,
                           idempotency_key: IdempotencyKey = None) -> StudyPublic:

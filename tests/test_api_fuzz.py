@@ -1,0 +1,104 @@
+"""The API probed with generated inputs (schemathesis over the app's own OpenAPI).
+
+Every operation gets requests generated from its schema, valid and invalid, with the token; each
+answer must be documented (status, content type, body schema) and never a server error. After
+the run the database must hold no non-finite number. The default run is bounded (a few examples
+per operation, about a minute); ``-m slow`` runs many more (``DEMCAL_FUZZ_EXAMPLES`` sets it).
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+schemathesis = pytest.importorskip("schemathesis")
+
+from db_scan import non_finite_cells  # noqa: E402
+from fastapi.testclient import TestClient  # noqa: E402
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis.errors import Unsatisfiable  # noqa: E402
+from schemathesis import GenerationMode, checks  # noqa: E402
+
+from service.app import create_app  # noqa: E402
+from service.config import Settings  # noqa: E402
+
+TOKEN = {"Authorization": "Bearer fuzz-token"}
+CHECKS = [checks.not_a_server_error, checks.status_code_conformance,
+          checks.content_type_conformance, checks.response_schema_conformance,
+          checks.response_headers_conformance]
+
+
+def _app(tmp: Path):  # type: ignore[no-untyped-def]
+    return create_app(Settings(db_path=tmp / "fuzz.sqlite", api_token="fuzz-token"),
+                      coordinator=False)
+
+
+
+
+@pytest.fixture(scope="module")
+def fuzz_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("fuzz")
+
+
+@pytest.fixture(scope="module")
+def app(fuzz_dir: Path) -> Iterator[object]:
+    application = _app(fuzz_dir)
+    with TestClient(application):  # runs the lifespan: tables, seeded sets
+        yield application
+
+
+def _schema(app):  # type: ignore[no-untyped-def]
+    return schemathesis.openapi.from_asgi("/openapi.json", app)
+
+
+def _run(app, examples: int) -> tuple[int, list[str]]:  # type: ignore[no-untyped-def]
+    """Run every operation with ``examples`` generated cases; (cases run, failures)."""
+    schema = _schema(app)
+    failures: list[str] = []
+    n = 0
+    operations = [result.ok() for result in schema.get_all_operations()]
+    for operation, mode in itertools.product(operations, GenerationMode):
+        strategy = operation.as_strategy(generation_mode=mode)
+        label = f"{operation.label} ({mode.value})"
+
+        @settings(max_examples=examples, deadline=None, database=None,
+                  suppress_health_check=list(HealthCheck))
+        @given(strategy)
+        def one(case) -> None:  # type: ignore[no-untyped-def]
+            nonlocal n
+            n += 1
+            case.call_and_validate(headers=TOKEN, checks=CHECKS)
+
+        try:
+            one()
+        except Unsatisfiable:  # nothing to make invalid (an operation without parameters)
+            continue
+        except KeyboardInterrupt:
+            raise
+        except BaseException as exc:  # noqa: BLE001 - a failure group; reported together
+            failures.append(f"{label}: {str(exc)[:1500]}")
+    return n, failures
+
+
+def _check(app, fuzz_dir: Path, examples: int) -> None:  # type: ignore[no-untyped-def]
+    t0 = time.perf_counter()
+    n, failures = _run(app, examples)
+    print(f"schemathesis: {n} cases, {time.perf_counter() - t0:.0f} s, "
+          f"{len(failures)} failing operation(s)")
+    assert n > 0
+    assert not failures, f"{len(failures)} failing operation(s):\n" + "\n\n".join(failures)
+    assert non_finite_cells(fuzz_dir / "fuzz.sqlite") == []
+
+
+def test_generated_requests_get_documented_answers_and_no_server_error(app, fuzz_dir) -> None:  # type: ignore[no-untyped-def]
+    _check(app, fuzz_dir, int(os.environ.get("DEMCAL_FUZZ_EXAMPLES", "30")))
+
+
+@pytest.mark.slow
+def test_generated_requests_long_run(app, fuzz_dir) -> None:  # type: ignore[no-untyped-def]
+    _check(app, fuzz_dir, int(os.environ.get("DEMCAL_FUZZ_EXAMPLES_SLOW", "300")))
