@@ -29,6 +29,10 @@ from service.study_schemas import ModelChoice, TableAnalysisRequest
 
 MAX_MODEL_TERMS = 100
 """Most terms of a fitted model (the cost of a fit and of a backward reduction grows with it)."""
+MAX_REDUCTION_COST = 2.5e7
+"""Most rows x terms^3 of a backward reduction (it refits the model about terms^2 times): the
+study's largest Box-Behnken model, 7 factors quadratic (36 terms), over 500 runs, or 21 terms
+over the 2000 rows a table may have; a few seconds of CPU."""
 MAX_TERM_DEGREE = 3
 """Highest order of a model term (cubic)."""
 MAX_CODED_LEVEL = 1e6
@@ -48,7 +52,8 @@ def fit_of(session: Session, study: Study,
            choice: ModelChoice) -> tuple[FittedModel, FittedModel]:
     """(full model, model after the requested reduction) of a study's design."""
     design = design_with_response(session, study, choice.response)
-    spec = checked_model(choice.model, len(design.factors), ("query", "model"))
+    spec = checked_model(choice.model, len(design.factors), ("query", "model"),
+                         rows=design.n_runs, reduce=choice.reduce)
     full = fit_model(design, "angle", spec, alpha=choice.alpha, ss_type=choice.ss_type)
     final = full
     if choice.reduce == "backward":
@@ -56,9 +61,11 @@ def fit_of(session: Session, study: Study,
     return full, final
 
 
-def checked_model(model: str, k: int, loc: tuple[str, ...] = ("model",)) -> str | list[str]:
+def checked_model(model: str, k: int, loc: tuple[str, ...] = ("model",), *, rows: int = 0,
+                  reduce: str = "none") -> str | list[str]:
     """The model spec of ``model`` for ``k`` factors, refused (422) when it cannot be built or
-    would cost too much: more than ``MAX_MODEL_TERMS`` terms or a term above cubic."""
+    would cost too much: more than ``MAX_MODEL_TERMS`` terms, a term above cubic, or a backward
+    reduction over ``rows`` runs above ``MAX_REDUCTION_COST``."""
     spec = _model_spec(model)
     field = loc[-1]
     try:
@@ -73,6 +80,13 @@ def checked_model(model: str, k: int, loc: tuple[str, ...] = ("model",)) -> str 
     if degree > MAX_TERM_DEGREE:
         raise InvalidInput(field, f"a term of order {degree}; at most {MAX_TERM_DEGREE} "
                            "(cubic)", loc=loc, allowed={"max_degree": MAX_TERM_DEGREE})
+    cost = rows * len(terms) ** 3
+    if reduce == "backward" and cost > MAX_REDUCTION_COST:
+        raise InvalidInput("reduce", f"a backward reduction of {len(terms)} terms over {rows} "
+                           f"rows costs too much (rows x terms^3 = {cost:.3g}, at most "
+                           f"{MAX_REDUCTION_COST:g}); use fewer rows or factors, or a lower "
+                           "order", loc=(*loc[:-1], "reduce"),
+                           allowed={"max_rows_x_terms_cubed": MAX_REDUCTION_COST})
     return spec
 
 
@@ -156,7 +170,7 @@ def analyse_table(req: TableAnalysisRequest) -> dict[str, Any]:
             res.factors = factors
             out["analysis"] = analysis_record("screening", res)
             return out
-        spec = checked_model(req.model, len(names))
+        spec = checked_model(req.model, len(names), rows=len(y), reduce=req.reduce)
         full = fit_model(coded, y, spec, factors=factors, response=req.response,
                          alpha=req.alpha, ss_type=req.ss_type)
     except DoeError as exc:  # the statistics name their arrays; the request has rows
