@@ -98,10 +98,10 @@ def test_non_finite_numbers_everywhere_and_in_queries(api: TestClient) -> None:
 
 def test_idempotency_never_confuses_nan_and_infinity(api: TestClient) -> None:
     key = {**JSON, "Idempotency-Key": "k1"}
-    for text in ('{"parameters": {"nut.density": NaN}}',
-                 '{"parameters": {"nut.density": Infinity}}'):
+    for text in ('{"overrides": {"factory_gap_mm": NaN}}',
+                 '{"overrides": {"factory_gap_mm": Infinity}}'):
         r = api.post("/v1/simulations", content=text.encode(), headers=key)
-        assert r.status_code == 422
+        assert r.status_code == 422, r.text  # not stored, so never replayed for the other
     assert _count(api, Simulation) == 0
 
 
