@@ -7,19 +7,26 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from service.errors import Conflict, NotFound
 from service.models import Job, Result, Simulation
-from service.schemas import JobPublic, ResultPublic, SimulationPublic, SimulationSummary
+from service.schemas import JobPublic, ResultPublic, SimulationPublic
+
+_JOB_FIELDS = tuple(f for f in JobPublic.model_fields if f != "seed")
+
+
+def job_record(job: Job) -> dict[str, Any]:
+    """A job's public fields as plain data (validated once with whatever holds it)."""
+    out = {f: getattr(job, f) for f in _JOB_FIELDS}
+    seed = (job.payload or {}).get("seed")
+    out["seed"] = int(seed) if seed is not None else None
+    return out
 
 
 def job_public(job: Job) -> JobPublic:
-    out = JobPublic.model_validate(job)
-    seed = (job.payload or {}).get("seed")
-    out.seed = int(seed) if seed is not None else None
-    return out
+    return JobPublic.model_validate(job_record(job))
 
 
 def aggregate_status(statuses: Iterable[str]) -> str:
@@ -63,42 +70,48 @@ def results_of(session: Session, jobs: Sequence[Job]) -> dict[int, Result]:
     return {j.id: rows[j.result_id] for j in jobs if j.result_id in rows}
 
 
-def simulations_public(session: Session, sims: Sequence[Simulation]) -> list[SimulationPublic]:
-    """Many simulations with their jobs and results in two queries (not two per simulation)."""
+def simulations_public(session: Session, sims: Sequence[Simulation]) -> list[dict[str, Any]]:
+    """Many simulations (as plain records) with their jobs and angles in two queries, not two
+    per simulation; only the columns shown are read (a job's seed straight from its payload)."""
     ids = [s.id for s in sims]
-    by_sim: dict[int, list[Job]] = {i: [] for i in ids}
-    for j in session.scalars(select(Job).where(Job.simulation_id.in_(ids)).order_by(Job.id)):
-        by_sim[j.simulation_id].append(j)  # type: ignore[index]
-    rows = {r.id: r for r in session.scalars(
-        select(Result).join(Job, Job.result_id == Result.id)
-        .where(Job.simulation_id.in_(ids)).distinct())}
-    results = {j.id: rows[j.result_id] for jobs in by_sim.values() for j in jobs
-               if j.result_id in rows}
-    return [_simulation_public(s, by_sim[s.id], results) for s in sims]
+    by_sim: dict[int, list[Any]] = {i: [] for i in ids}
+    columns = [getattr(Job, f) for f in _JOB_FIELDS]
+    seed = func.json_extract(Job.payload, "$.seed").label("seed")
+    for j in session.execute(select(*columns, seed).where(Job.simulation_id.in_(ids))
+                             .order_by(Job.id)):
+        by_sim[j.simulation_id].append(j)
+    angles = dict(session.execute(
+        select(Result.id, Result.angle_deg).join(Job, Job.result_id == Result.id)
+        .where(Job.simulation_id.in_(ids)).distinct()).all())
+    return [_record(s, by_sim[s.id], {j.id: angles[j.result_id] for j in by_sim[s.id]
+                                      if j.result_id in angles}) for s in sims]
 
 
 def simulation_public(session: Session, sim: Simulation) -> SimulationPublic:
     jobs = list(session.scalars(select(Job).where(Job.simulation_id == sim.id).order_by(Job.id)))
-    return _simulation_public(sim, jobs, results_of(session, jobs))
+    results = results_of(session, jobs)
+    return SimulationPublic.model_validate(_record(
+        sim, [job_record(j) for j in jobs], {k: r.angle_deg for k, r in results.items()}))
 
 
-def _simulation_public(sim: Simulation, jobs: Sequence[Job],
-                       results: dict[int, Result]) -> SimulationPublic:
-    angles = [r.angle_deg for j in jobs if (r := results.get(j.id)) and r.angle_deg is not None]
-    summary = SimulationSummary(
-        n_succeeded=sum(j.status == "succeeded" for j in jobs),
-        n_failed=sum(j.status == "failed" for j in jobs),
-        angles_deg=angles,
-        mean_angle_deg=statistics.fmean(angles) if angles else None,
-        sd_angle_deg=statistics.stdev(angles) if len(angles) > 1 else None,
-    )
-    return SimulationPublic(
-        id=sim.id, parameter_set=sim.parameter_set, parameters=sim.parameters, preset=sim.preset,
-        replicates=sim.replicates, seed=sim.seed, force=sim.force,
-        status=aggregate_status(j.status for j in jobs),  # type: ignore[arg-type]
-        created_at=sim.created_at,  # type: ignore[arg-type]
-        jobs=[job_public(j) for j in jobs], summary=summary,
-    )
+def _record(sim: Simulation, jobs: Sequence[Any], angle_of: dict[int, float | None]
+            ) -> dict[str, Any]:
+    """A simulation's public record from its jobs' records and their angles by job id."""
+    jobs = [j if isinstance(j, dict) else dict(j._mapping) for j in jobs]
+    angles = [a for j in jobs if (a := angle_of.get(j["id"])) is not None]
+    summary = {
+        "n_succeeded": sum(j["status"] == "succeeded" for j in jobs),
+        "n_failed": sum(j["status"] == "failed" for j in jobs),
+        "angles_deg": angles,
+        "mean_angle_deg": statistics.fmean(angles) if angles else None,
+        "sd_angle_deg": statistics.stdev(angles) if len(angles) > 1 else None,
+    }
+    return {
+        "id": sim.id, "parameter_set": sim.parameter_set, "parameters": sim.parameters,
+        "preset": sim.preset, "replicates": sim.replicates, "seed": sim.seed,
+        "force": sim.force, "status": aggregate_status(j["status"] for j in jobs),
+        "created_at": sim.created_at, "jobs": jobs, "summary": summary,
+    }
 
 
 def fetch(session: Session, model: Any, key: int, what: str) -> Any:

@@ -63,7 +63,10 @@ def list_simulations(session: ReadSession, skip: Skip = 0, limit: Limit = 100) -
     total = session.scalar(select(func.count()).select_from(Simulation)) or 0
     rows = session.scalars(select(Simulation).order_by(Simulation.id.desc())
                            .offset(skip).limit(limit)).all()
-    return SimulationsPublic(data=simulations_public(session, rows), count=total)
+    page = SimulationsPublic.model_validate({"data": simulations_public(session, rows),
+                                             "count": total})
+    # validated once here; FastAPI would validate the whole page again on the way out
+    return Response(page.model_dump_json(), media_type="application/json")  # type: ignore[return-value]
 
 
 def _get(session: ReadSession, simulation_id: int) -> Simulation:
