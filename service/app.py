@@ -12,7 +12,7 @@ from service import __version__
 from service.config import Settings, get_settings
 from service.coordinator import Coordinator
 from service.db import Database
-from service.edge import EdgeMiddleware, FiniteJSONResponse
+from service.edge import EdgeMiddleware, FiniteJSONResponse, path_methods
 from service.errors import install_handlers
 from service.openapi import document_statuses
 from service.routers import (
@@ -62,7 +62,8 @@ def create_app(settings: Settings | None = None, coordinator: bool = True) -> Fa
     app.state.settings = settings
     app.state.db = db
     install_handlers(app)
-    app.add_middleware(EdgeMiddleware, max_body_bytes=settings.max_body_bytes)
+    app.add_middleware(EdgeMiddleware, max_body_bytes=settings.max_body_bytes,
+                       methods=path_methods(lambda: app.openapi()))
     v1 = APIRouter(prefix="/v1")
     modules = (system, parameter_sets, simulations, jobs, studies, calibrations, analysis)
     for module in modules:

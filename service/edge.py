@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterator
+import re
+from collections.abc import Callable, Iterator
 from typing import Annotated, Any
 
 from fastapi import Path, Query
 from fastapi.responses import JSONResponse
-from pydantic import Field
+from pydantic import BeforeValidator, Field
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 INT64_MAX = 2**63 - 1
@@ -37,6 +38,18 @@ Id = Annotated[int, Path(ge=1, le=INT64_MAX, description="row id, 1 to 2^63-1")]
 QueryId = Annotated[int, Query(ge=1, le=INT64_MAX, description="row id, 1 to 2^63-1")]
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+
+
+def _json_int(value: Any) -> Any:
+    if isinstance(value, bool):
+        raise ValueError("must be an integer, not true or false")
+    if isinstance(value, float) and value.is_integer():
+        return int(value)  # JSON's 5.0 is the integer 5 (as JSON Schema counts it)
+    return value
+
+
+JsonInt = Annotated[int, BeforeValidator(_json_int), Field(strict=True)]
+"""An integer in a request body as JSON Schema counts one: 5 or 5.0, not 5.5, "5" or true."""
 
 
 def non_finite(value: Any) -> Iterator[tuple[str | int, ...]]:
@@ -64,6 +77,20 @@ def scrub(value: Any) -> Any:
     return value
 
 
+def path_methods(openapi: Callable[[], dict[str, Any]]) -> Callable[[str], list[str]]:
+    """``path -> methods`` from an OpenAPI document (built on first use)."""
+    table: list[tuple[re.Pattern[str], list[str]]] = []
+
+    def methods(path: str) -> list[str]:
+        if not table:
+            for template, ops in openapi().get("paths", {}).items():
+                rx = re.sub(r"\\\{[^}]+\\\}", "[^/]+", re.escape(template))
+                table.append((re.compile(f"^{rx}$"), sorted(m.upper() for m in ops)))
+        return next((m for rx, m in table if rx.match(path)), [])
+
+    return methods
+
+
 class FiniteJSONResponse(JSONResponse):
     """A JSON answer in which an undefined number (NaN, +-inf) is written as ``null``."""
 
@@ -79,13 +106,18 @@ def _json_error(status: int, detail: Any) -> tuple[int, bytes]:
 
 
 class EdgeMiddleware:
-    """Body size limit (413) and the no-non-finite-number rule for JSON bodies (422)."""
+    """Body size limit (413) and the no-non-finite-number rule for JSON bodies (422); a 405
+    lists in ``Allow`` every method of the path (``methods(path)``), not only one route's."""
 
-    def __init__(self, app: ASGIApp, max_body_bytes: int = DEFAULT_MAX_BODY_BYTES):
+    def __init__(self, app: ASGIApp, max_body_bytes: int = DEFAULT_MAX_BODY_BYTES,
+                 methods: Callable[[str], list[str]] | None = None):
         self.app = app
         self.max_body_bytes = max_body_bytes
+        self.methods = methods
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http" and self.methods is not None:
+            send = self._allow(scope, send)
         if scope["type"] != "http" or scope["method"] in ("GET", "HEAD", "OPTIONS"):
             await self.app(scope, receive, send)
             return
@@ -127,6 +159,17 @@ class EdgeMiddleware:
             return {"type": "http.request", "body": body, "more_body": False}
 
         await self.app(scope, replay, send)
+
+    def _allow(self, scope: Scope, send: Send) -> Send:
+        async def wrapped(message: Message) -> None:
+            if message["type"] == "http.response.start" and message["status"] == 405:
+                assert self.methods is not None
+                allowed = ", ".join(self.methods(scope["path"])).encode()
+                headers = [(k, v) for k, v in message.get("headers", []) if k.lower() != b"allow"]
+                message = {**message, "headers": [*headers, (b"allow", allowed)]}
+            await send(message)
+
+        return wrapped
 
     def _too_large(self) -> tuple[int, bytes]:
         return _json_error(413, f"request body larger than {self.max_body_bytes} bytes")

@@ -9,6 +9,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_validator
 
+from service.edge import JsonInt
+
 Preset = Literal["quick", "paper"]
 JobStatusName = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 JobKindName = Literal["stacking_angle", "probe"]
@@ -17,8 +19,8 @@ NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$"
 MAX_MAP_ENTRIES = 64
 """Most entries of a name -> value map in a request (parameters, fixed values, a point)."""
 
-SetReference = Annotated[str, StringConstraints(
-    max_length=120, pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}(@[0-9]{1,18})?$")]
+SET_REFERENCE_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}(@[0-9]{1,18})?$"
+SetReference = Annotated[str, StringConstraints(max_length=120, pattern=SET_REFERENCE_PATTERN)]
 """A stored parameter set: 'name' (its newest version) or 'name@version'."""
 ParameterName = Annotated[str, StringConstraints(min_length=1, max_length=100)]
 Values = Annotated[dict[ParameterName, float], Field(max_length=MAX_MAP_ENTRIES)]
@@ -28,7 +30,7 @@ Values = Annotated[dict[ParameterName, float], Field(max_length=MAX_MAP_ENTRIES)
 class _In(BaseModel):
     """A request body: unknown fields, NaN and infinities are refused (422 naming the field)."""
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 
 
 class _Out(BaseModel):
@@ -63,9 +65,9 @@ class StackingOverrides(_In):
     factory_gap_mm: float | None = Field(None, ge=0, le=500)
     factory_depth_mm: float | None = Field(None, ge=5, le=1000)
     size_sd: float | None = Field(None, ge=0, le=0.2)
-    n_particles: int | None = Field(None, ge=0, le=5000, strict=True,
+    n_particles: JsonInt | None = Field(None, ge=0, le=5000,
                                     description="0: fill to the rim; > 0: exactly this many")
-    max_particles: int | None = Field(None, ge=1, le=5000, strict=True)
+    max_particles: JsonInt | None = Field(None, ge=1, le=5000)
     fill_margin_mm: float | None = Field(None, ge=0, le=200)
     time_step_fraction: float | None = Field(None, ge=0.005, le=0.5)
     settle_speed: float | None = Field(None, ge=1e-5, le=1.0)
@@ -80,8 +82,8 @@ class StackingOverrides(_In):
                                          f"sphere, R in [{TEMPLATE_RADIUS_MM[0]:g}, "
                                          f"{TEMPLATE_RADIUS_MM[1]:g}] mm)")
     angle_method: Literal["silhouette", "surface"] | None = None
-    n_sectors: int | None = Field(None, ge=8, le=72, strict=True)
-    n_views: int | None = Field(None, ge=4, le=72, strict=True)
+    n_sectors: JsonInt | None = Field(None, ge=8, le=72)
+    n_views: JsonInt | None = Field(None, ge=4, le=72)
 
     @field_validator("template")
     @classmethod
@@ -212,11 +214,11 @@ class ProbeCreate(_In):
     """A queue probe: no physics; a worker waits ``duration_s`` and reports progress."""
 
     duration_s: float = Field(0.0, ge=0, le=3600)
-    fail_attempts: int = Field(0, ge=0, le=20, strict=True,
+    fail_attempts: JsonInt = Field(0, ge=0, le=20,
                                description="fail this many first attempts")
     label: str = Field("", max_length=200)
-    max_attempts: int | None = Field(None, ge=1, le=20, strict=True)
-    priority: int = Field(0, ge=-100, le=100, strict=True)
+    max_attempts: JsonInt | None = Field(None, ge=1, le=20)
+    priority: JsonInt = Field(0, ge=-100, le=100)
 
 
 # -- simulations -----------------------------------------------------------------------------
@@ -228,8 +230,8 @@ class SimulationCreate(_In):
     )
     parameters: Values = Field(default_factory=dict, description="values on top, SI")
     preset: Preset = "quick"
-    replicates: int = Field(1, ge=1, le=100, strict=True)
-    seed: int = Field(0, ge=0, le=2**31 - 1000, strict=True)
+    replicates: JsonInt = Field(1, ge=1, le=100)
+    seed: JsonInt = Field(0, ge=0, le=2**31 - 1000)
     force: bool = Field(False, description="run even if an identical result is stored")
     model: ModelIn | None = None
     overrides: StackingOverrides | None = Field(None, description="preset settings to change")

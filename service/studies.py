@@ -313,7 +313,8 @@ def design_with_response(session: Session, study: Study,
                          response: str = "angle_deg") -> Design:
     """The study's design with the measured response column ``angle`` (run order)."""
     if study.design_info.get("kind") == "path":
-        raise InvalidInput("design", "a steepest-ascent path has no design matrix to fit")
+        raise Conflict(f"study {study.id} is a steepest-ascent path: it has no design matrix "
+                       "to fit")
     rows = run_rows(session, study, response=response)
     y = responses_or_409(rows)
     design = Design.from_dict(study.design_info["design"])
@@ -322,7 +323,7 @@ def design_with_response(session: Session, study: Study,
 
 def path_plan(study: Study) -> AscentPlan:
     if study.design_info.get("kind") != "path":
-        raise InvalidInput("design", f"study {study.id} is not a steepest-ascent path")
+        raise Conflict(f"study {study.id} is not a steepest-ascent path")
     return AscentPlan.from_dict(study.design_info["plan"])
 
 

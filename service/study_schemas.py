@@ -7,7 +7,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
-from service.edge import INT64_MAX
+from service.edge import INT64_MAX, JsonInt
 from service.schemas import (
     MAX_MAP_ENTRIES,
     JobStatusName,
@@ -84,13 +84,13 @@ class PathSpec(_In):
 
     factors: FactorNames | None = Field(
         None, description="path factors; default: the significant factors of from_study")
-    from_study: int | None = Field(None, ge=1, le=INT64_MAX, strict=True,
+    from_study: JsonInt | None = Field(None, ge=1, le=INT64_MAX,
                                    description="screening study giving the direction")
     alpha: float = Field(0.05, gt=0, lt=1, description="significance level for from_study")
     start: Values | None = Field(None, description="natural values at step 1")
     step_sizes: StepSizes | None = Field(None, description="natural step per factor, not zero")
     base_step: float = Field(1.0, gt=0, le=10, description="coded step of the largest effect")
-    n_steps: int = Field(6, ge=1, le=50, strict=True)
+    n_steps: JsonInt = Field(6, ge=1, le=50)
     direction: Literal["ascent", "descent"] = "ascent"
 
 
@@ -104,18 +104,18 @@ class StudyCreate(_In):
         "study-measured", description="values of everything that is not a factor")
     fixed: Values = Field(default_factory=dict, description="on top of the set, SI")
     preset: Preset = "quick"
-    seed: int = Field(0, ge=0, le=2**31 - 10000, strict=True,
+    seed: JsonInt = Field(0, ge=0, le=2**31 - 10000,
                       description="seed of run 1; run i: seed+i-1")
-    design_seed: int | None = Field(None, ge=0, le=2**32 - 1, strict=True,
+    design_seed: JsonInt | None = Field(None, ge=0, le=2**32 - 1,
                                     description="randomise the run order (None: std)")
-    replicates: int = Field(1, ge=1, le=20, strict=True)
-    center: int | None = Field(None, ge=0, le=50, strict=True, description="centre points")
-    n_runs: int | None = Field(None, ge=2, le=500, strict=True,
+    replicates: JsonInt = Field(1, ge=1, le=20)
+    center: JsonInt | None = Field(None, ge=0, le=50, description="centre points")
+    n_runs: JsonInt | None = Field(None, ge=2, le=500,
                                description="Plackett-Burman / LHS runs")
     variant: Literal["face", "rotatable", "inscribed"] = "face"
-    fraction: int = Field(1, ge=1, le=10, strict=True)
+    fraction: JsonInt = Field(1, ge=1, le=10)
     generators: list[Annotated[str, Field(max_length=40)]] | None = Field(None, max_length=20)
-    levels: int = Field(2, ge=2, le=5, strict=True, description="levels of a full factorial")
+    levels: JsonInt = Field(2, ge=2, le=5, description="levels of a full factorial")
     path: PathSpec | None = None
     table: list[TableRow] | None = Field(
         None, max_length=MAX_TABLE_ROWS, description="custom design: natural factor values "
@@ -199,11 +199,11 @@ class OptimumRequest(ModelChoice):
 class ConfirmationCreate(ModelChoice):
     """Replicate runs at ``point`` (default: the optimum for ``target``)."""
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
     point: Values | None = None
     target: float | None = 39.59
-    replicates: int = Field(5, ge=1, le=100, strict=True)
-    seed: int = Field(10000, ge=0, le=2**31 - 1000, strict=True)
+    replicates: JsonInt = Field(5, ge=1, le=100)
+    seed: JsonInt = Field(10000, ge=0, le=2**31 - 1000)
     reference: SetReference | Values | None = None
 
 
@@ -233,10 +233,10 @@ class ScreeningSettings(_In):
                              description="default: the study's eight factors")
     n_runs: Literal[12, 20, 24] = 12
     alpha: float = Field(0.05, gt=0, lt=1)
-    replicates: int = Field(1, ge=1, le=10, strict=True)
-    min_factors: int = Field(3, ge=1, le=7, strict=True,
+    replicates: JsonInt = Field(1, ge=1, le=10)
+    min_factors: JsonInt = Field(3, ge=1, le=7,
                              description="pad by |effect| up to this many")
-    max_factors: int = Field(3, ge=1, le=7, strict=True,
+    max_factors: JsonInt = Field(3, ge=1, le=7,
                              description="keep at most this many (by |effect|); >= min_factors")
 
     @model_validator(mode="after")
@@ -248,7 +248,7 @@ class ScreeningSettings(_In):
 
 
 class AscentSettings(_In):
-    n_steps: int = Field(6, ge=2, le=20, strict=True)
+    n_steps: JsonInt = Field(6, ge=2, le=20)
     step_sizes: StepSizes | None = Field(
         None, description="natural step per path factor, not zero; default: from the "
                           "screening model")
@@ -258,8 +258,8 @@ class AscentSettings(_In):
 
 
 class BoxBehnkenSettings(_In):
-    center: int = Field(5, ge=1, le=20, strict=True)
-    replicates: int = Field(1, ge=1, le=5, strict=True)
+    center: JsonInt = Field(5, ge=1, le=20)
+    replicates: JsonInt = Field(1, ge=1, le=5)
     model: str = Field("quadratic", max_length=2000)
     reduce: Literal["none", "backward"] = "backward"
     alpha: float = Field(0.05, gt=0, lt=1)
@@ -270,11 +270,11 @@ class OptimumSettings(_In):
     reference: SetReference | None = Field(
         None, description="tie-break towards this parameter set (e.g. study-measured); "
                           "default: the design centre")
-    n_samples: int = Field(400, ge=10, le=20000, strict=True)
+    n_samples: JsonInt = Field(400, ge=10, le=20000)
 
 
 class ConfirmationSettings(_In):
-    replicates: int = Field(5, ge=1, le=50, strict=True)
+    replicates: JsonInt = Field(5, ge=1, le=50)
     alpha: float = Field(0.05, gt=0, lt=1)
 
 
@@ -287,7 +287,7 @@ class CalibrationCreate(_In):
     parameter_set: SetReference | None = Field("study-measured",
                                                description="non-factor values")
     fixed: Values = Field(default_factory=dict)
-    seed: int = Field(0, ge=0, le=2**31 - 100000, strict=True)
+    seed: JsonInt = Field(0, ge=0, le=2**31 - 100000)
     screening: ScreeningSettings = Field(default_factory=lambda: ScreeningSettings())
     ascent: AscentSettings = Field(default_factory=lambda: AscentSettings())
     box_behnken: BoxBehnkenSettings = Field(default_factory=lambda: BoxBehnkenSettings())

@@ -14,6 +14,8 @@ from service.errors import Conflict, InvalidInput
 from service.models import ParameterSet
 from service.parameters import get_set
 from service.schemas import (
+    NAME_PATTERN,
+    SET_REFERENCE_PATTERN,
     ParameterSetCreate,
     ParameterSetPublic,
     ParameterSetsPublic,
@@ -75,14 +77,14 @@ def create_parameter_set(body: ParameterSetCreate, db: DB) -> ParameterSetPublic
 
 
 @router.get("/parameter-sets/{name}", response_model=ParameterSetPublic)
-def get_parameter_set(name: Annotated[str, Path(max_length=120)],
+def get_parameter_set(name: Annotated[str, Path(pattern=SET_REFERENCE_PATTERN)],
                       session: ReadSession) -> ParameterSetPublic:
     """The newest version of a set (or ``name@version``)."""
     return ParameterSetPublic.model_validate(get_set(session, name))
 
 
 @router.get("/parameter-sets/{name}/versions/{version}", response_model=ParameterSetPublic)
-def get_parameter_set_version(name: Annotated[str, Path(max_length=100)],
+def get_parameter_set_version(name: Annotated[str, Path(pattern=NAME_PATTERN)],
                               version: Annotated[int, Path(ge=1, le=INT64_MAX)],
                               session: ReadSession) -> ParameterSetPublic:
     """One version of a set."""
