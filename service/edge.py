@@ -52,6 +52,12 @@ JsonInt = Annotated[int, BeforeValidator(_json_int), Field(strict=True)]
 """An integer in a request body as JSON Schema counts one: 5 or 5.0, not 5.5, "5" or true."""
 
 
+def json_int(**bounds: int) -> Any:
+    """:data:`JsonInt` within ``bounds`` (``ge``, ``le``) where it may also be null: the bounds
+    stay on the integer, so that the OpenAPI shows them as ``minimum`` / ``maximum``."""
+    return Annotated[int, Field(strict=True, **bounds), BeforeValidator(_json_int)]
+
+
 def non_finite(value: Any) -> Iterator[tuple[str | int, ...]]:
     """The locations of the non-finite floats in a parsed JSON value (depth first, in order)."""
     stack: list[tuple[tuple[str | int, ...], Any]] = [((), value)]

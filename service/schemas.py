@@ -9,7 +9,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_validator
 
-from service.edge import JsonInt
+from service.edge import JsonInt, json_int
 
 Preset = Literal["quick", "paper"]
 JobStatusName = Literal["queued", "running", "succeeded", "failed", "cancelled"]
@@ -19,7 +19,7 @@ NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$"
 MAX_MAP_ENTRIES = 64
 """Most entries of a name -> value map in a request (parameters, fixed values, a point)."""
 
-SET_REFERENCE_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}(@[0-9]{1,18})?$"
+SET_REFERENCE_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}(@[1-9][0-9]{0,17})?$"
 SetReference = Annotated[str, StringConstraints(max_length=120, pattern=SET_REFERENCE_PATTERN)]
 """A stored parameter set: 'name' (its newest version) or 'name@version'."""
 ParameterName = Annotated[str, StringConstraints(min_length=1, max_length=100)]
@@ -65,9 +65,9 @@ class StackingOverrides(_In):
     factory_gap_mm: float | None = Field(None, ge=0, le=500)
     factory_depth_mm: float | None = Field(None, ge=5, le=1000)
     size_sd: float | None = Field(None, ge=0, le=0.2)
-    n_particles: JsonInt | None = Field(None, ge=0, le=5000,
-                                    description="0: fill to the rim; > 0: exactly this many")
-    max_particles: JsonInt | None = Field(None, ge=1, le=5000)
+    n_particles: json_int(ge=0, le=5000) | None = Field(
+        None, description="0: fill to the rim; > 0: exactly this many")
+    max_particles: json_int(ge=1, le=5000) | None = Field(None)
     fill_margin_mm: float | None = Field(None, ge=0, le=200)
     time_step_fraction: float | None = Field(None, ge=0.005, le=0.5)
     settle_speed: float | None = Field(None, ge=1e-5, le=1.0)
@@ -78,12 +78,12 @@ class StackingOverrides(_In):
     final_settle_cap: float | None = Field(None, gt=0, le=60)
     min_stage_time: float | None = Field(None, ge=0, le=60)
     template: str | None = Field(
-        None, max_length=32, description="'nut' (the study's clump) or 'sphere:R_mm' (one "
-                                         f"sphere, R in [{TEMPLATE_RADIUS_MM[0]:g}, "
-                                         f"{TEMPLATE_RADIUS_MM[1]:g}] mm)")
+        None, max_length=32, pattern=_TEMPLATE.pattern,
+        description="'nut' (the study's clump) or 'sphere:R_mm' (one sphere, R in "
+                    f"[{TEMPLATE_RADIUS_MM[0]:g}, {TEMPLATE_RADIUS_MM[1]:g}] mm)")
     angle_method: Literal["silhouette", "surface"] | None = None
-    n_sectors: JsonInt | None = Field(None, ge=8, le=72)
-    n_views: JsonInt | None = Field(None, ge=4, le=72)
+    n_sectors: json_int(ge=8, le=72) | None = Field(None)
+    n_views: json_int(ge=4, le=72) | None = Field(None)
 
     @field_validator("template")
     @classmethod
@@ -217,7 +217,7 @@ class ProbeCreate(_In):
     fail_attempts: JsonInt = Field(0, ge=0, le=20,
                                description="fail this many first attempts")
     label: str = Field("", max_length=200)
-    max_attempts: JsonInt | None = Field(None, ge=1, le=20)
+    max_attempts: json_int(ge=1, le=20) | None = Field(None)
     priority: JsonInt = Field(0, ge=-100, le=100)
 
 

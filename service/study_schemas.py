@@ -7,7 +7,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
-from service.edge import INT64_MAX, JsonInt
+from service.edge import INT64_MAX, JsonInt, json_int
 from service.schemas import (
     MAX_MAP_ENTRIES,
     JobStatusName,
@@ -84,8 +84,8 @@ class PathSpec(_In):
 
     factors: FactorNames | None = Field(
         None, description="path factors; default: the significant factors of from_study")
-    from_study: JsonInt | None = Field(None, ge=1, le=INT64_MAX,
-                                   description="screening study giving the direction")
+    from_study: json_int(ge=1, le=INT64_MAX) | None = Field(
+        None, description="screening study giving the direction")
     alpha: float = Field(0.05, gt=0, lt=1, description="significance level for from_study")
     start: Values | None = Field(None, description="natural values at step 1")
     step_sizes: StepSizes | None = Field(None, description="natural step per factor, not zero")
@@ -106,12 +106,12 @@ class StudyCreate(_In):
     preset: Preset = "quick"
     seed: JsonInt = Field(0, ge=0, le=2**31 - 10000,
                       description="seed of run 1; run i: seed+i-1")
-    design_seed: JsonInt | None = Field(None, ge=0, le=2**32 - 1,
-                                    description="randomise the run order (None: std)")
+    design_seed: json_int(ge=0, le=2**32 - 1) | None = Field(
+        None, description="randomise the run order (None: std)")
     replicates: JsonInt = Field(1, ge=1, le=20)
-    center: JsonInt | None = Field(None, ge=0, le=50, description="centre points")
-    n_runs: JsonInt | None = Field(None, ge=2, le=500,
-                               description="Plackett-Burman / LHS runs")
+    center: json_int(ge=0, le=50) | None = Field(None, description="centre points")
+    n_runs: json_int(ge=2, le=500) | None = Field(
+        None, description="Plackett-Burman / LHS runs")
     variant: Literal["face", "rotatable", "inscribed"] = "face"
     fraction: JsonInt = Field(1, ge=1, le=10)
     generators: list[Annotated[str, Field(max_length=40)]] | None = Field(None, max_length=20)
