@@ -9,6 +9,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_validator
 
+from engine.params import PARAMETER_SPECS
 from service.edge import JsonInt, json_int
 
 Preset = Literal["quick", "paper"]
@@ -23,8 +24,13 @@ SET_REFERENCE_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}(@[1-9][0-9]{0,17})?$"
 SetReference = Annotated[str, StringConstraints(max_length=120, pattern=SET_REFERENCE_PATTERN)]
 """A stored parameter set: 'name' (its newest version) or 'name@version'."""
 ParameterName = Annotated[str, StringConstraints(min_length=1, max_length=100)]
-Values = Annotated[dict[ParameterName, float], Field(max_length=MAX_MAP_ENTRIES)]
-"""Parameter values by name (SI units); finite, as every number in a request."""
+ParameterKey = Literal[tuple(PARAMETER_SPECS)]  # type: ignore[valid-type]
+"""An engine parameter's name (``engine.params.PARAMETER_SPECS``, so the OpenAPI lists them)."""
+Values = Annotated[dict[ParameterKey, float], Field(max_length=MAX_MAP_ENTRIES)]
+"""Engine parameter values by name (SI units); finite, as every number in a request; each
+value's range is checked against ``/v1/parameter-specs``."""
+NamedValues = Annotated[dict[ParameterName, float], Field(max_length=MAX_MAP_ENTRIES)]
+"""Values by a column name of a user's table (any name)."""
 
 
 class _In(BaseModel):

@@ -12,6 +12,7 @@ from service.schemas import (
     MAX_MAP_ENTRIES,
     JobStatusName,
     ModelIn,
+    NamedValues,
     ParameterName,
     Preset,
     SetReference,
@@ -373,7 +374,7 @@ class TableAnalysisRequest(_In):
     hierarchy: bool = True
     ss_type: Literal["partial", "sequential"] = "partial"
     target: float | None = None
-    reference: Values | None = None
+    reference: NamedValues | None = None
 
 
 class TableAnalysisPublic(BaseModel):
