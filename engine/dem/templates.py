@@ -1,7 +1,7 @@
 """Rigid multi-sphere clump templates: mass properties of the union volume, principal axes.
 
 A template is a rigid set of overlapping element spheres. Its mass, centre of mass and inertia
-tensor are those of the *union* of the spheres (overlaps counted once, physics.md "Rigid
+tensor are those of the *union* of the spheres (overlaps counted once, docs/physics.md "Rigid
 clumps"); summing the spheres instead overstates the volume of two unit spheres 1 r apart by
 18.5 %. The template is stored in its principal-axis body frame, centred on the centre of mass,
 so the rigid-body integrator needs only the three principal moments.
@@ -20,7 +20,7 @@ Two integrators, both deterministic:
   two-sphere values), run time well under 1 s for 7 spheres, memory bounded by chunking.
 
 Units: templates are SI (m). ``make_template`` takes mm by default because that is how users
-type clump tables (study.md section 3).
+type clump tables (docs/study.md section 3).
 """
 
 from __future__ import annotations
@@ -429,7 +429,7 @@ def sphere_template(radius_m: float, name: str = "sphere") -> ClumpTemplate:
     )
 
 
-# The study's ginkgo-nut clump (study.md section 3): 7 spheres on the long axis, mm.
+# The study's ginkgo-nut clump (docs/study.md section 3): 7 spheres on the long axis, mm.
 NUT_SPHERES_MM: tuple[tuple[float, float, float, float], ...] = (
     (8.4, 0.0, 0.0, 4.0),
     (5.6, 0.0, 0.0, 5.0),

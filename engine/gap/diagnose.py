@@ -83,7 +83,7 @@ class Observation:
                                  f"sd, n: {exc}") from None
 
 
-# The study's bench measurements (study.md section 2, 20 repeats each); the stacking angle is
+# The study's bench measurements (docs/study.md section 2, 20 repeats each); the stacking angle is
 # added by ``study_observations(with_stacking=True)``.
 STUDY_OBSERVATIONS: tuple[Observation, ...] = (
     Observation("drop.restitution", {"plate": "steel"}, 0.32, 0.022, 20),
