@@ -8,17 +8,25 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, Field, model_validator
+from pydantic import Field, model_validator
+
+from service.schemas import ParameterName, SetReference, _In
 
 ResponseName = Literal["angle_deg", "silhouette_deg", "height_ratio_angle_deg"]
 
 
-class FactorRange(BaseModel):
-    """A factor: an engine parameter name and the range searched, SI units."""
+class FactorRange(_In):
+    """A factor: an engine parameter name and the range searched, SI units (low < high)."""
 
-    name: str
+    name: ParameterName
     low: float
     high: float
+
+    @model_validator(mode="after")
+    def _ordered(self) -> FactorRange:
+        if not self.low < self.high:
+            raise ValueError("low must be below high")
+        return self
 
 
 def _default_factors() -> list[FactorRange]:
@@ -29,7 +37,7 @@ def _default_factors() -> list[FactorRange]:
             FactorRange(name="nut-steel.restitution", low=0.2, high=0.7)]
 
 
-class ExtraTarget(BaseModel):
+class ExtraTarget(_In):
     """Another observable of the same runs to match at the same time."""
 
     response: ResponseName
@@ -37,7 +45,7 @@ class ExtraTarget(BaseModel):
     tolerance: float = Field(gt=0)
 
 
-class BayesMethodSettings(BaseModel):
+class BayesMethodSettings(_In):
     factors: list[FactorRange] = Field(default_factory=_default_factors, min_length=1,
                                        max_length=8)
     tolerance: float = Field(0.535, gt=0, le=20, description=(
@@ -51,7 +59,7 @@ class BayesMethodSettings(BaseModel):
     p_stop: float = Field(0.9, gt=0, lt=1)
     sd_stop: float = Field(0.5, gt=0, le=2)
     alpha: float = Field(0.05, gt=0, lt=1, description="confirmation interval 100(1-alpha) %")
-    reference: str | None = Field(
+    reference: SetReference | None = Field(
         None, description="recommend the matching setting nearest this parameter set "
                           "(e.g. study-measured); default: the most probable")
 

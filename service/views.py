@@ -2,24 +2,32 @@
 
 from __future__ import annotations
 
+import json
 import statistics
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from service.errors import Conflict, NotFound
 from service.models import Job, Result, Simulation
-from service.schemas import JobPublic, ResultPublic, SimulationPublic, SimulationSummary
+from service.schemas import JobPublic, ResultPublic, SimulationPublic
+
+_JOB_FIELDS = tuple(f for f in JobPublic.model_fields if f != "seed")
+
+
+def job_record(job: Job) -> dict[str, Any]:
+    """A job's public fields as plain data (validated once with whatever holds it)."""
+    out = {f: getattr(job, f) for f in _JOB_FIELDS}
+    seed = (job.payload or {}).get("seed")
+    out["seed"] = int(seed) if seed is not None else None
+    return out
 
 
 def job_public(job: Job) -> JobPublic:
-    out = JobPublic.model_validate(job)
-    seed = (job.payload or {}).get("seed")
-    out.seed = int(seed) if seed is not None else None
-    return out
+    return JobPublic.model_validate(job_record(job))
 
 
 def aggregate_status(statuses: Iterable[str]) -> str:
@@ -47,8 +55,12 @@ def result_files(result: Result) -> list[str]:
 
 
 def result_public(result: Result) -> ResultPublic:
+    """A result as the API shows it: its files by name (no server path)."""
     out = ResultPublic.model_validate(result)
     out.files = result_files(result)
+    files = out.payload.get("files")
+    if isinstance(files, dict):
+        out.payload = {**out.payload, "files": {k: Path(str(v)).name for k, v in files.items()}}
     return out
 
 
@@ -59,31 +71,57 @@ def results_of(session: Session, jobs: Sequence[Job]) -> dict[int, Result]:
     return {j.id: rows[j.result_id] for j in jobs if j.result_id in rows}
 
 
+def simulations_public(session: Session, sims: Sequence[Simulation]) -> list[dict[str, Any]]:
+    """Many simulations (as plain records) with their jobs and angles in two queries, not two
+    per simulation; only the columns shown are read (a job's seed straight from its payload)."""
+    ids = [s.id for s in sims]
+    by_sim: dict[int, list[Any]] = {i: [] for i in ids}
+    columns = [getattr(Job, f) for f in _JOB_FIELDS]
+    seed = func.json_extract(Job.payload, "$.seed").label("seed")
+    for j in session.execute(select(*columns, seed).where(Job.simulation_id.in_(ids))
+                             .order_by(Job.id)):
+        by_sim[j.simulation_id].append(j)
+    seeds = func.json_extract(Result.payload, "$.angles_deg").label("seeds")
+    angles: dict[int, list[float]] = {}
+    for rid, angle, many in session.execute(
+            select(Result.id, Result.angle_deg, seeds).join(Job, Job.result_id == Result.id)
+            .where(Job.simulation_id.in_(ids)).distinct()):
+        if angle is not None:  # an adaptive run's result lists every seed's angle
+            angles[rid] = json.loads(many) if many else [angle]
+    return [_record(s, by_sim[s.id], {j.id: angles[j.result_id] for j in by_sim[s.id]
+                                      if j.result_id in angles}) for s in sims]
+
+
 def simulation_public(session: Session, sim: Simulation) -> SimulationPublic:
     jobs = list(session.scalars(select(Job).where(Job.simulation_id == sim.id).order_by(Job.id)))
     results = results_of(session, jobs)
-    angles: list[float] = []
-    for j in jobs:
-        r = results.get(j.id)
-        if r is None or r.angle_deg is None:
-            continue
-        # an adaptive job's result holds every seed's angle
-        angles.extend(r.payload.get("angles_deg") or [r.angle_deg])
+    return SimulationPublic.model_validate(_record(
+        sim, [job_record(j) for j in jobs],
+        {k: r.payload.get("angles_deg") or [r.angle_deg] for k, r in results.items()
+         if r.angle_deg is not None}))
+
+
+def _record(sim: Simulation, jobs: Sequence[Any], angles_of: dict[int, list[float]]
+            ) -> dict[str, Any]:
+    """A simulation's public record from its jobs' records and their angles by job id (an
+    adaptive job holds every seed's angle)."""
+    jobs = [j if isinstance(j, dict) else dict(j._mapping) for j in jobs]
+    angles = [a for j in jobs for a in angles_of.get(j["id"], [])]
     sd = statistics.stdev(angles) if len(angles) > 1 else None
-    summary = SimulationSummary(
-        n_succeeded=sum(j.status == "succeeded" for j in jobs),
-        n_failed=sum(j.status == "failed" for j in jobs),
-        angles_deg=angles,
-        mean_angle_deg=statistics.fmean(angles) if angles else None,
-        sd_angle_deg=sd, se_angle_deg=None if sd is None else sd / len(angles) ** 0.5,
-    )
-    return SimulationPublic(
-        id=sim.id, parameter_set=sim.parameter_set, parameters=sim.parameters, preset=sim.preset,
-        replicates=sim.replicates, seed=sim.seed, force=sim.force,
-        status=aggregate_status(j.status for j in jobs),  # type: ignore[arg-type]
-        created_at=sim.created_at,  # type: ignore[arg-type]
-        jobs=[job_public(j) for j in jobs], summary=summary,
-    )
+    summary = {
+        "n_succeeded": sum(j["status"] == "succeeded" for j in jobs),
+        "n_failed": sum(j["status"] == "failed" for j in jobs),
+        "angles_deg": angles,
+        "mean_angle_deg": statistics.fmean(angles) if angles else None,
+        "sd_angle_deg": sd,
+        "se_angle_deg": None if sd is None else sd / len(angles) ** 0.5,
+    }
+    return {
+        "id": sim.id, "parameter_set": sim.parameter_set, "parameters": sim.parameters,
+        "preset": sim.preset, "replicates": sim.replicates, "seed": sim.seed,
+        "force": sim.force, "status": aggregate_status(j["status"] for j in jobs),
+        "created_at": sim.created_at, "jobs": jobs, "summary": summary,
+    }
 
 
 def fetch(session: Session, model: Any, key: int, what: str) -> Any:
