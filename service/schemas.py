@@ -9,6 +9,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_validator
 
+from engine.api import MAX_REPLICATES, TARGET_SE_RANGE_DEG
 from engine.params import PARAMETER_SPECS
 from engine.scenes.presets import AngleMethod, FillProtocol, PresetName
 from service.edge import JsonInt, json_int
@@ -115,6 +116,14 @@ class StackingOverrides(_In):
     def given(self) -> dict[str, Any]:
         """The settings the request changed (what the job's payload records)."""
         return self.model_dump(exclude_none=True)
+
+
+#: Adaptive replication (engine.api.run_replicates): the target standard error of a run's mean
+#: angle, deg, and the most seeds one run may take (default 10).
+TargetSeDeg = Annotated[float | None, Field(ge=TARGET_SE_RANGE_DEG[0], le=TARGET_SE_RANGE_DEG[1],
+                                            allow_inf_nan=False)]
+MaxReplicates = Annotated[JsonInt | None, Field(ge=2, le=MAX_REPLICATES,
+                                                description="cap of target_se_deg (default 10)")]
 
 
 # -- parameter sets --------------------------------------------------------------------------
@@ -251,12 +260,11 @@ class SimulationCreate(_In):
     force: bool = Field(False, description="run even if an identical result is stored")
     model: ModelIn | None = None
     overrides: StackingOverrides | None = Field(None, description="preset settings to change")
-    target_se_deg: float | None = Field(
-        None, ge=0.05, le=10.0, allow_inf_nan=False,
-        description="instead of a fixed count: one job adds seeds (at least 3) until the standard "
-                    "error of the mean angle is at most this (deg), or max_replicates ran")
-    max_replicates: int | None = Field(None, ge=2, le=50,
-                                       description="cap of target_se_deg (default 10)")
+    target_se_deg: TargetSeDeg = Field(
+        None, description="instead of a fixed count: one job adds seeds (at least 3) until the "
+                          "standard error of the mean angle is at most this (deg), or "
+                          "max_replicates ran")
+    max_replicates: MaxReplicates = None
 
 
 class SimulationSummary(BaseModel):

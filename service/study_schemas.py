@@ -12,12 +12,14 @@ from service.edge import INT64_MAX, JsonInt, json_int
 from service.schemas import (
     MAX_MAP_ENTRIES,
     JobStatusName,
+    MaxReplicates,
     ModelIn,
     NamedValues,
     ParameterName,
     Preset,
     SetReference,
     StackingOverrides,
+    TargetSeDeg,
     Values,
     _In,
 )
@@ -125,13 +127,11 @@ class StudyCreate(_In):
     force: bool = Field(False, description="re-run even if identical results are stored")
     model: ModelIn | None = None
     overrides: StackingOverrides | None = None
-    target_se_deg: float | None = Field(
-        None, ge=0.05, le=10.0, allow_inf_nan=False,
-        description="each run adds seeds (at least 3) until the standard error of its mean angle "
-                    "is at most this (deg) or max_replicates ran; the analysis fits the means and "
-                    "takes the replicate scatter as pure error")
-    max_replicates: int | None = Field(None, ge=2, le=50,
-                                       description="cap of target_se_deg (default 10)")
+    target_se_deg: TargetSeDeg = Field(
+        None, description="each run adds seeds (at least 3) until the standard error of its mean "
+                          "angle is at most this (deg) or max_replicates ran; the analysis fits "
+                          "the means and takes the replicate scatter as pure error")
+    max_replicates: MaxReplicates = None
 
 
 class StudyRunPublic(BaseModel):
@@ -310,12 +310,11 @@ class CalibrationCreate(_In):
     force: bool = False
     model: ModelIn | None = None
     overrides: StackingOverrides | None = None
-    target_se_deg: float | None = Field(
-        None, ge=0.05, le=10.0, allow_inf_nan=False,
-        description="every design run of every stage replicates itself until the standard error "
-                    "of its mean angle is at most this (deg); confirmations keep their count")
-    max_replicates: int | None = Field(None, ge=2, le=50,
-                                       description="cap of target_se_deg (default 10)")
+    target_se_deg: TargetSeDeg = Field(
+        None, description="every design run of every stage replicates itself until the standard "
+                          "error of its mean angle is at most this (deg); confirmations keep "
+                          "their count")
+    max_replicates: MaxReplicates = None
 
 
 class DecisionPublic(BaseModel):
