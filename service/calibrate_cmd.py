@@ -46,6 +46,11 @@ def add_calibrate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scene", action="append", default=[], metavar="SETTING=VALUE",
                    help="change a preset setting of the engine's scene (e.g. "
                         "cylinder_height_mm=60 for a smaller, faster pile); repeatable")
+    p.add_argument("--target-se-deg", type=float, default=None,
+                   help="rsm: every design run adds seeds until the standard error of its mean "
+                        "angle is at most this (deg); the replicate scatter is the pure error")
+    p.add_argument("--max-replicates", type=int, default=None,
+                   help="cap of --target-se-deg (default 10)")
     p.add_argument("--resume", type=int, default=None, help="follow an existing calibration")
     p.add_argument("--workers", type=int, default=None,
                    help="embedded server: local worker processes (DEMCAL_WORKERS; 2)")
@@ -71,6 +76,8 @@ def calibration_body(args: argparse.Namespace) -> dict[str, Any]:
         "optimum": {"reference": args.reference},
         "confirmation": {"replicates": conf},
         "overrides": scene_overrides(args.scene) or None,
+        **({"target_se_deg": args.target_se_deg, "max_replicates": args.max_replicates}
+           if args.target_se_deg is not None else {}),
         **bayes_body(args),
     }
 
