@@ -25,6 +25,7 @@ from service.routers import (
     studies,
     system,
 )
+from service.views import SimulationPages
 
 DESCRIPTION = """DEM calibration service. Simulations of the cylinder-lifting stacking-angle test
 run as jobs in a SQLite queue served by worker processes; studies expand a design of experiments
@@ -62,6 +63,7 @@ def create_app(settings: Settings | None = None, coordinator: bool = True) -> Fa
                   default_response_class=FiniteJSONResponse)
     app.state.settings = settings
     app.state.db = db
+    app.state.simulation_pages = SimulationPages()
     install_handlers(app)
     app.add_middleware(EdgeMiddleware, max_body_bytes=settings.max_body_bytes,
                        methods=path_methods(lambda: app.openapi()))

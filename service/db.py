@@ -21,6 +21,18 @@ from sqlalchemy.exc import DatabaseError, IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
 _IMMEDIATE = "demcal_begin_immediate"
+LIST_STAMP_TABLES = ("simulations", "jobs", "results")
+"""Tables whose every change bumps ``list_stamp.n`` (a trigger in the file, so that writes of
+every process count): a page of the simulation list built at stamp n is that page while the
+stamp stays n (see ``service.views.SimulationPages``)."""
+_STAMP_DDL = [
+    "CREATE TABLE IF NOT EXISTS list_stamp (id INTEGER PRIMARY KEY CHECK (id = 1), "
+    "n INTEGER NOT NULL)",
+    "INSERT OR IGNORE INTO list_stamp (id, n) VALUES (1, 0)",
+    *(f"CREATE TRIGGER IF NOT EXISTS list_stamp_{table}_{op.lower()} AFTER {op} ON {table} "
+      "BEGIN UPDATE list_stamp SET n = n + 1 WHERE id = 1; END"
+      for table in LIST_STAMP_TABLES for op in ("INSERT", "UPDATE", "DELETE")),
+]
 _CHANGES_AT_BEGIN = "demcal_changes_at_begin"
 PROBE_SECONDS = 2.0  # least interval between two write probes of :meth:`Database.writable`
 
@@ -67,6 +79,8 @@ class Database:
         with self._init_lock:
             Base.metadata.create_all(self._write_engine)
             with self.write_session() as session:
+                for statement in _STAMP_DDL:
+                    session.connection().exec_driver_sql(statement)
                 seed_builtin_parameter_sets(session)
 
     @contextmanager

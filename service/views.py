@@ -4,16 +4,20 @@ from __future__ import annotations
 
 import json
 import statistics
+import threading
+from collections import OrderedDict
 from collections.abc import Iterable, Sequence
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import func, select
+import orjson
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from service.errors import Conflict, NotFound
 from service.models import Job, Result, Simulation
-from service.schemas import JobPublic, ResultPublic, SimulationPublic
+from service.schemas import JobPublic, ProgressPublic, ResultPublic, SimulationPublic
 
 _JOB_FIELDS = tuple(f for f in JobPublic.model_fields if f != "seed")
 
@@ -71,25 +75,116 @@ def results_of(session: Session, jobs: Sequence[Job]) -> dict[int, Result]:
     return {j.id: rows[j.result_id] for j in jobs if j.result_id in rows}
 
 
-def simulations_public(session: Session, sims: Sequence[Simulation]) -> list[dict[str, Any]]:
-    """Many simulations (as plain records) with their jobs and angles in two queries, not two
-    per simulation; only the columns shown are read (a job's seed straight from its payload)."""
+_SIM_FIELDS = ("id", "parameter_set", "parameters", "preset", "replicates", "seed", "force",
+               "created_at")
+_JOB_OUT = tuple(JobPublic.model_fields)  # the schema's order
+_JOB_TIMES = ("lease_expires_at", "created_at", "started_at", "finished_at")
+_ANGLES_SQL = ("SELECT DISTINCT results.id, results.angle_deg, "
+               "json_extract(results.payload, '$.angles_deg') FROM results "
+               "JOIN jobs ON jobs.result_id = results.id WHERE jobs.simulation_id IN ({})")
+
+
+class SimulationPages:
+    """The last few pages of the simulation list as written, by (stamp, skip, limit).
+
+    The list is read far more often than simulations, jobs or results change; every change of
+    those tables bumps the file's ``list_stamp`` (triggers, so writes of worker processes count
+    too), and a page read in the same transaction as the stamp is that page until the stamp
+    moves. A hit costs one small query instead of building and encoding hundreds of records."""
+
+    def __init__(self, size: int = 16):
+        self.size = size
+        self._pages: OrderedDict[tuple[int, int, int], bytes] = OrderedDict()
+        self._lock = threading.Lock()
+
+    @staticmethod
+    def stamp_and_count(session: Session) -> tuple[int, int]:
+        """(the list stamp, how many simulations), the transaction's first read."""
+        stamp, count = session.connection().exec_driver_sql(
+            "SELECT (SELECT n FROM list_stamp WHERE id = 1), "
+            "(SELECT count(*) FROM simulations)").one()
+        return int(stamp or 0), int(count or 0)
+
+    def get(self, key: tuple[int, int, int]) -> bytes | None:
+        with self._lock:
+            page = self._pages.get(key)
+            if page is not None:
+                self._pages.move_to_end(key)
+            return page
+
+    def put(self, key: tuple[int, int, int], page: bytes) -> None:
+        with self._lock:
+            self._pages[key] = page
+            self._pages.move_to_end(key)
+            stale = [k for k in self._pages if k[0] < key[0]]  # older stamps never come back
+            for k in stale:
+                del self._pages[k]
+            while len(self._pages) > self.size:
+                self._pages.popitem(last=False)
+
+
+def simulation_rows(session: Session, skip: int, limit: int) -> list[Any]:
+    """A page of simulations, newest first, as rows of the columns shown (no ORM objects)."""
+    return list(session.connection().execute(
+        select(*(getattr(Simulation, f) for f in _SIM_FIELDS))
+        .order_by(Simulation.id.desc()).offset(skip).limit(limit)))
+
+
+def _utc(t: float | None) -> datetime | None:
+    """An epoch time as the UTC datetime pydantic makes of it (written as ISO text with 'Z',
+    whole seconds without a fraction, by both pydantic and orjson)."""
+    return None if t is None else datetime.fromtimestamp(t, UTC)
+
+
+def _jobs_sql(n: int) -> str:
+    """The jobs of ``n`` simulations, the public columns in the schema's order (raw SQL: the
+    list reads hundreds of rows, and SQLAlchemy's per-row processing cost more than the query)."""
+    cols = ", ".join("json_extract(payload, '$.seed')" if f == "seed" else f for f in _JOB_OUT)
+    return (f"SELECT {cols} FROM {Job.__tablename__} WHERE simulation_id IN "
+            f"({', '.join('?' * n)}) ORDER BY id")
+
+
+def simulations_public(session: Session, sims: Sequence[Any]) -> list[dict[str, Any]]:
+    """Many simulations with their jobs and angles in two queries, not two per simulation;
+    only the columns shown are read (a job's seed straight from its payload), as plain records
+    ready for JSON (times as UTC datetimes; see :func:`simulations_page_json`)."""
     ids = [s.id for s in sims]
+    if not ids:
+        return []
     by_sim: dict[int, list[Any]] = {i: [] for i in ids}
-    columns = [getattr(Job, f) for f in _JOB_FIELDS]
-    seed = func.json_extract(Job.payload, "$.seed").label("seed")
-    for j in session.execute(select(*columns, seed).where(Job.simulation_id.in_(ids))
-                             .order_by(Job.id)):
-        by_sim[j.simulation_id].append(j)
-    seeds = func.json_extract(Result.payload, "$.angles_deg").label("seeds")
+    conn = session.connection()
+    utc, fromtimestamp = UTC, datetime.fromtimestamp
+    for row in conn.exec_driver_sql(_jobs_sql(len(ids)), tuple(ids)).all():
+        j = dict(zip(_JOB_OUT, row, strict=True))
+        for f in _JOB_TIMES:
+            t = j[f]
+            if t is not None:
+                j[f] = fromtimestamp(t, utc)  # the UTC datetime pydantic makes of it
+        j["reused"] = bool(j["reused"])
+        progress = j["progress"]
+        if progress is not None:  # defaults filled in, its time written out
+            progress = json.loads(progress)  # (a JSON null when stored as None)
+            j["progress"] = None if progress is None else ProgressPublic.model_validate(
+                progress).model_dump(mode="json")
+        by_sim[j["simulation_id"]].append(j)
     angles: dict[int, list[float]] = {}
-    for rid, angle, many in session.execute(
-            select(Result.id, Result.angle_deg, seeds).join(Job, Job.result_id == Result.id)
-            .where(Job.simulation_id.in_(ids)).distinct()):
+    for rid, angle, many in conn.exec_driver_sql(_ANGLES_SQL.format(", ".join("?" * len(ids))),
+                                                 tuple(ids)):
         if angle is not None:  # an adaptive run's result lists every seed's angle
-            angles[rid] = json.loads(many) if many else [angle]
-    return [_record(s, by_sim[s.id], {j.id: angles[j.result_id] for j in by_sim[s.id]
-                                      if j.result_id in angles}) for s in sims]
+            angles[rid] = [float(a) for a in json.loads(many)] if many else [angle]
+    return [_record(s, by_sim[s.id], {j["id"]: angles[j["result_id"]] for j in by_sim[s.id]
+                                      if j["result_id"] in angles}) for s in sims]
+
+
+def simulations_page_json(records: Sequence[dict[str, Any]], count: int) -> bytes:
+    """A page of :func:`simulations_public` records as the JSON of :class:`SimulationsPublic`,
+    written straight from them: validating a page of hundreds of job records with pydantic
+    first cost several times the rest of the request. The records already hold the schema's
+    types; tests check the page against the model, value for value."""
+    return orjson.dumps({"data": [
+        {**r, "parameters": {k: float(v) for k, v in r["parameters"].items()},
+         "created_at": _utc(r["created_at"])} for r in records], "count": count},
+        option=orjson.OPT_UTC_Z)
 
 
 def simulation_public(session: Session, sim: Simulation) -> SimulationPublic:
@@ -105,7 +200,7 @@ def _record(sim: Simulation, jobs: Sequence[Any], angles_of: dict[int, list[floa
             ) -> dict[str, Any]:
     """A simulation's public record from its jobs' records and their angles by job id (an
     adaptive job holds every seed's angle)."""
-    jobs = [j if isinstance(j, dict) else dict(j._mapping) for j in jobs]
+    jobs = [j if isinstance(j, dict) else j._asdict() for j in jobs]
     angles = [a for j in jobs for a in angles_of.get(j["id"], [])]
     sd = statistics.stdev(angles) if len(angles) > 1 else None
     summary = {

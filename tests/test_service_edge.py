@@ -429,6 +429,81 @@ def test_listing_simulations_takes_a_fixed_number_of_queries(api: TestClient) ->
     assert len(selects) <= 4, selects
 
 
+def test_the_simulation_list_is_what_the_model_writes(api: TestClient) -> None:
+    """The list is written straight from plain records (no pydantic on the way): it must be
+    the page SimulationsPublic validates and writes, value for value, jobs in every state."""
+    from service.schemas import SimulationsPublic
+    from service.views import simulation_public
+
+    for seed in range(4):
+        api.post("/v1/simulations", headers=TOKEN, json={"seed": seed, "replicates": 3})
+    t = 1_765_800_000.0
+    with _db(api).write_session() as s:
+        jobs = list(s.scalars(select(Job).order_by(Job.id)))
+        plain = Result(job_id=jobs[0].id, kind="stacking_angle", cache_key="a", angle_deg=31,
+                       payload={"angle_deg": 31})
+        adaptive = Result(job_id=jobs[1].id, kind="stacking_angle", cache_key="b",
+                          angle_deg=30.5, payload={"angles_deg": [30, 31.0, 30.5]})
+        s.add_all([plain, adaptive])
+        s.flush()
+        for job, result in ((jobs[0], plain), (jobs[1], adaptive), (jobs[3], adaptive)):
+            job.status, job.result_id, job.started_at, job.finished_at = (
+                "succeeded", result.id, t, t + 0.5)
+        jobs[3].reused = True
+        jobs[2].status, jobs[2].error, jobs[2].attempts = "failed", "boom", 3
+        jobs[4].status, jobs[4].lease_owner, jobs[4].lease_expires_at = "running", "w1", t + 1
+        jobs[4].progress = {"stage": "fill", "fraction": 0.25, "updated_at": t + 0.123456,
+                            "extra": [1, 2]}
+        jobs[5].progress = {"stage_index": 2}
+        jobs[6].progress = None  # a JSON null in the column
+        jobs[7].created_at = t  # a whole second
+        jobs[8].created_at = t + 1e-6
+    r = api.get("/v1/simulations")
+    assert r.status_code == 200 and r.headers["content-type"] == "application/json"
+    page = r.json()
+    with _db(api).read_session() as s:
+        sims = list(s.scalars(select(Simulation).order_by(Simulation.id.desc())))
+        expected = SimulationsPublic(data=[simulation_public(s, x) for x in sims],
+                                     count=len(sims)).model_dump(mode="json")
+    assert SimulationsPublic.model_validate(page).model_dump(mode="json") == page
+    assert page == expected
+    summary = page["data"][-1]["summary"]
+    assert summary["angles_deg"] == [31.0, 30.0, 31.0, 30.5] and summary["se_angle_deg"] > 0
+    skipped = api.get("/v1/simulations", params={"skip": 1, "limit": 2}).json()
+    assert skipped == {"data": expected["data"][1:3], "count": 4}
+    assert api.get("/v1/simulations", params={"skip": 9}).json() == {"data": [], "count": 4}
+
+
+def test_a_listed_page_follows_every_write_of_any_process(api: TestClient) -> None:
+    """Pages are kept by the file's list stamp: a write by another connection (a worker
+    process) to a job, a result or a simulation shows at once."""
+    import sqlite3
+
+    for seed in range(2):
+        api.post("/v1/simulations", headers=TOKEN, json={"seed": seed, "replicates": 2})
+    first = api.get("/v1/simulations").content
+    assert api.get("/v1/simulations").content == first  # a hit: the same bytes
+    path = _db(api).path
+    con = sqlite3.connect(path)
+    try:
+        with con:
+            con.execute("UPDATE jobs SET status = 'running', lease_owner = 'w9' WHERE id = 1")
+        page = api.get("/v1/simulations").json()
+        job = page["data"][-1]["jobs"][0]
+        assert job["status"] == "running" and job["lease_owner"] == "w9"
+        with con:
+            con.execute("INSERT INTO results (job_id, kind, cache_key, angle_deg, payload, "
+                        "created_at) VALUES (1, 'stacking_angle', 'k', 33.0, '{}', 0)")
+            con.execute("UPDATE jobs SET status = 'succeeded', result_id = 1 WHERE id = 1")
+        summary = api.get("/v1/simulations").json()["data"][-1]["summary"]
+        assert summary["angles_deg"] == [33.0] and summary["n_succeeded"] == 1
+        with con:
+            con.execute("DELETE FROM jobs WHERE id = 4")
+        assert len(api.get("/v1/simulations").json()["data"][0]["jobs"]) == 1
+    finally:
+        con.close()
+
+
 def test_openapi_lists_statuses_and_allowed_values(api: TestClient) -> None:
     spec = api.get("/openapi.json").json()
     paths = spec["paths"]

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query, Response, status
+from fastapi import APIRouter, Query, Request, Response, status
 from fastapi.responses import FileResponse
-from sqlalchemy import func, select
+from sqlalchemy import select
 
 from service import queue
 from service.deps import DB, Auth, CurrentSettings, IdempotencyKey, Limit, ReadSession, Skip
@@ -17,11 +17,14 @@ from service.parameters import resolve
 from service.schemas import ResultsPublic, SimulationCreate, SimulationPublic, SimulationsPublic
 from service.submit import replication_spec, resolve_model, submit_stacking
 from service.views import (
+    SimulationPages,
     earlier_request,
     fetch,
     result_public,
     results_of,
     simulation_public,
+    simulation_rows,
+    simulations_page_json,
     simulations_public,
 )
 
@@ -64,15 +67,20 @@ def create_simulation(body: SimulationCreate, db: DB, settings: CurrentSettings,
 
 
 @router.get("/simulations", response_model=SimulationsPublic)
-def list_simulations(session: ReadSession, skip: Skip = 0, limit: Limit = 100) -> SimulationsPublic:
+def list_simulations(request: Request, session: ReadSession, skip: Skip = 0,
+                     limit: Limit = 100) -> SimulationsPublic:
     """Simulations, newest first."""
-    total = session.scalar(select(func.count()).select_from(Simulation)) or 0
-    rows = session.scalars(select(Simulation).order_by(Simulation.id.desc())
-                           .offset(skip).limit(limit)).all()
-    page = SimulationsPublic.model_validate({"data": simulations_public(session, rows),
-                                             "count": total})
-    # validated once here; FastAPI would validate the whole page again on the way out
-    return Response(page.model_dump_json(), media_type="application/json")  # type: ignore[return-value]
+    pages: SimulationPages = request.app.state.simulation_pages
+    stamp, total = pages.stamp_and_count(session)
+    key = (stamp, skip, limit)
+    body = pages.get(key)
+    if body is None:
+        rows = simulation_rows(session, skip, limit)
+        # the documented model is SimulationsPublic (response_model); the page is written
+        # straight from the plain records, which already hold its types
+        body = simulations_page_json(simulations_public(session, rows), total)
+        pages.put(key, body)
+    return Response(body, media_type="application/json")  # type: ignore[return-value]
 
 
 def _get(session: ReadSession, simulation_id: int) -> Simulation:
