@@ -32,6 +32,15 @@ Values = Annotated[dict[ParameterKey, float], Field(max_length=MAX_MAP_ENTRIES)]
 value's range is checked against ``/v1/parameter-specs``."""
 NamedValues = Annotated[dict[ParameterName, float], Field(max_length=MAX_MAP_ENTRIES)]
 """Values by a column name of a user's table (any name)."""
+RangedValues = Annotated[dict[ParameterKey, float], Field(
+    max_length=MAX_MAP_ENTRIES,
+    json_schema_extra={"properties": {
+        spec.name: {"type": "number", "minimum": spec.low, "maximum": spec.high,
+                    "description": f"{spec.description}" + (f" ({spec.unit})" if spec.unit
+                                                             else "")}
+        for spec in PARAMETER_SPECS.values()}})]
+"""Engine parameter values that are checked against the parameters' ranges (a set's values,
+values on top of a set): the OpenAPI gives each name its inclusive range."""
 
 
 class _In(BaseModel):
@@ -67,7 +76,9 @@ class StackingOverrides(_In):
                           "tube (the study's simulation); flush: fill to the rim (the lab)")
     cylinder_diameter_mm: float | None = Field(None, ge=30, le=1000)
     cylinder_height_mm: float | None = Field(None, ge=20, le=1000)
-    plate_radius_mm: float | None = Field(None, ge=30, le=5000)
+    plate_radius_mm: float | None = Field(
+        None, ge=30, le=5000, description="not below the cylinder's diameter (a rule across "
+                                          "fields, checked by the engine: a 422 names it)")
     lift_speed: float | None = Field(None, ge=0.001, le=1.0)
     factory_rate: float | None = Field(None, ge=1, le=10000)
     factory_interval: float | None = Field(None, ge=0.001, le=1.0)
@@ -139,7 +150,7 @@ class ParameterSetCreate(_In):
 
     name: str = Field(pattern=NAME_PATTERN, description="set name; a new version if it exists")
     description: str = Field("", max_length=2000)
-    values: Values = Field(default_factory=dict)
+    values: RangedValues = Field(default_factory=dict)
     base: SetReference | None = Field(
         None, description="start from this set ('name' or 'name@version')")
 
@@ -244,7 +255,7 @@ class SimulationCreate(_In):
     parameter_set: SetReference | None = Field(
         "study-calibrated", description="stored set 'name' or 'name@version'; None: defaults"
     )
-    parameters: Values = Field(default_factory=dict, description="values on top, SI")
+    parameters: RangedValues = Field(default_factory=dict, description="values on top, SI")
     preset: Preset = "quick"
     replicates: JsonInt = Field(1, ge=1, le=100)
     seed: JsonInt = Field(0, ge=0, le=2**31 - 1000)
@@ -255,8 +266,11 @@ class SimulationCreate(_In):
         None, ge=0.05, le=10.0, allow_inf_nan=False,
         description="instead of a fixed count: one job adds seeds (at least 3) until the standard "
                     "error of the mean angle is at most this (deg), or max_replicates ran")
-    max_replicates: int | None = Field(None, ge=2, le=50,
-                                       description="cap of target_se_deg (default 10)")
+    max_replicates: int | None = Field(None, ge=3, le=50,
+                                       description="cap of target_se_deg (default 10; at "
+                                                   "least the 3 seeds it starts with); only "
+                                                   "with target_se_deg (a rule across fields: "
+                                                   "a 422 names it)")
 
 
 class SimulationSummary(BaseModel):

@@ -15,6 +15,7 @@ from service.schemas import (
     NamedValues,
     ParameterName,
     Preset,
+    RangedValues,
     SetReference,
     StackingOverrides,
     Values,
@@ -38,7 +39,8 @@ MAX_TABLE_ROWS = 2000
 
 
 class FactorIn(_In):
-    """A factor: an engine parameter name and its low/high levels in SI units (low < high)."""
+    """A factor: an engine parameter name and its low/high levels in SI units. low must be
+    below high: a rule across the two fields, so not in the JSON Schema (a 422 names it)."""
 
     name: ParameterName
     low: float
@@ -100,10 +102,14 @@ class StudyCreate(_In):
 
     name: str = Field("", max_length=200)
     design: DesignKind
-    factors: Factors = Field(default_factory=list)
+    factors: Factors = Field(
+        default_factory=list,
+        description="the design's factors, each with low < high, names distinct; every design "
+                    "but steepest-ascent (which takes path.factors) needs at least one (a rule "
+                    "across fields that the JSON Schema does not carry: a 422 names it)")
     parameter_set: SetReference | None = Field(
         "study-measured", description="values of everything that is not a factor")
-    fixed: Values = Field(default_factory=dict, description="on top of the set, SI")
+    fixed: RangedValues = Field(default_factory=dict, description="on top of the set, SI")
     preset: Preset = "quick"
     seed: JsonInt = Field(0, ge=0, le=2**31 - 10000,
                       description="seed of run 1; run i: seed+i-1")
@@ -129,8 +135,11 @@ class StudyCreate(_In):
         description="each run adds seeds (at least 3) until the standard error of its mean angle "
                     "is at most this (deg) or max_replicates ran; the analysis fits the means and "
                     "takes the replicate scatter as pure error")
-    max_replicates: int | None = Field(None, ge=2, le=50,
-                                       description="cap of target_se_deg (default 10)")
+    max_replicates: int | None = Field(None, ge=3, le=50,
+                                       description="cap of target_se_deg (default 10; at "
+                                                   "least the 3 seeds it starts with); only "
+                                                   "with target_se_deg (a rule across fields: "
+                                                   "a 422 names it)")
 
 
 class StudyRunPublic(BaseModel):
@@ -237,7 +246,7 @@ def _study_screening_factors() -> list[FactorIn]:
 
 
 class ScreeningSettings(_In):
-    factors: Factors = Field(default_factory=_study_screening_factors,
+    factors: Factors = Field(default_factory=_study_screening_factors, min_length=1,
                              description="default: the study's eight factors")
     n_runs: Literal[12, 20, 24] = 12
     alpha: float = Field(0.05, gt=0, lt=1)
@@ -294,7 +303,7 @@ class CalibrationCreate(_In):
     preset: Preset = "quick"
     parameter_set: SetReference | None = Field("study-measured",
                                                description="non-factor values")
-    fixed: Values = Field(default_factory=dict)
+    fixed: RangedValues = Field(default_factory=dict)
     seed: JsonInt = Field(0, ge=0, le=2**31 - 100000)
     screening: ScreeningSettings = Field(default_factory=lambda: ScreeningSettings())
     ascent: AscentSettings = Field(default_factory=lambda: AscentSettings())
@@ -310,8 +319,11 @@ class CalibrationCreate(_In):
         None, ge=0.05, le=10.0, allow_inf_nan=False,
         description="every design run of every stage replicates itself until the standard error "
                     "of its mean angle is at most this (deg); confirmations keep their count")
-    max_replicates: int | None = Field(None, ge=2, le=50,
-                                       description="cap of target_se_deg (default 10)")
+    max_replicates: int | None = Field(None, ge=3, le=50,
+                                       description="cap of target_se_deg (default 10; at "
+                                                   "least the 3 seeds it starts with); only "
+                                                   "with target_se_deg (a rule across fields: "
+                                                   "a 422 names it)")
 
 
 class DecisionPublic(BaseModel):
@@ -376,7 +388,8 @@ class TableAnalysisRequest(_In):
     ``MAX_MODEL_TERMS`` model terms.
     """
 
-    factors: Factors = Field(min_length=1)
+    factors: Factors = Field(min_length=1, description="each with low < high (checked across "
+                                                       "the two fields: a 422 names the factor)")
     rows: list[TableRow] = Field(min_length=2, max_length=MAX_TABLE_ROWS)
     response: ParameterName = "angle"
     coded: bool = False

@@ -4,6 +4,15 @@ Every operation gets requests generated from its schema, valid and invalid, with
 answer must be documented (status, content type, body schema) and never a server error. After
 the run the database must hold no non-finite number. The default run is bounded (a few examples
 per operation, about a minute); ``-m slow`` runs many more (``DEMCAL_FUZZ_EXAMPLES`` sets it).
+
+The acceptance run is schemathesis's CLI against a running ``demcal serve`` with every check
+and phase (``DEMCAL_API_TOKEN=tok demcal serve --workers 0``, then ``st run
+http://127.0.0.1:8000/openapi.json --checks all --phases examples,coverage,fuzzing,stateful
+--max-time 600 -H "Authorization: Bearer tok" --baseline tests/schemathesis-baseline.json``).
+The baseline holds its one known limitation: rules across fields (a factor's low below its
+high, a design needs factors, max_replicates only with target_se_deg, a diagnosis needs a
+calibration observation) that JSON Schema cannot carry, so a schema-valid request can get a
+422 naming the rule (``positive_data_acceptance``, status 422, on those five operations only).
 """
 
 from __future__ import annotations
@@ -102,3 +111,27 @@ def test_generated_requests_get_documented_answers_and_no_server_error(app, fuzz
 @pytest.mark.slow
 def test_generated_requests_long_run(app, fuzz_dir) -> None:  # type: ignore[no-untyped-def]
     _check(app, fuzz_dir, int(os.environ.get("DEMCAL_FUZZ_EXAMPLES_SLOW", "300")))
+
+
+def test_the_schema_carries_every_rule_json_schema_can(app) -> None:  # type: ignore[no-untyped-def]
+    """What a request must hold is in the OpenAPI where JSON Schema can say it (a generated
+    valid request is then accepted): each parameter's range, the served observables, a
+    screening's factors, the replicate cap; the rules across fields are in the descriptions."""
+    from engine.params import PARAMETER_SPECS
+
+    schemas = app.openapi()["components"]["schemas"]
+    for model, field in (("ParameterSetCreate", "values"), ("SimulationCreate", "parameters"),
+                         ("StudyCreate", "fixed"), ("CalibrationCreate", "fixed")):
+        ranges = schemas[model]["properties"][field]["properties"]
+        assert set(ranges) == set(PARAMETER_SPECS), model
+        spec = PARAMETER_SPECS["nut.poisson_ratio"]
+        assert (ranges[spec.name]["minimum"], ranges[spec.name]["maximum"]) == (spec.low,
+                                                                                spec.high)
+    observable = schemas["GapObservation"]["properties"]["observable"]
+    assert observable["enum"] == ["bulk.density", "drop.restitution", "roll.tan_tilt",
+                                  "slide.tan_tilt"]
+    assert schemas["ScreeningSettings"]["properties"]["factors"]["minItems"] == 1
+    cap = schemas["SimulationCreate"]["properties"]["max_replicates"]["anyOf"][0]
+    assert cap["minimum"] == 3
+    assert "low must be" in schemas["FactorIn"]["description"]
+    assert "needs at least one" in schemas["StudyCreate"]["properties"]["factors"]["description"]

@@ -51,6 +51,21 @@ def test_rest_refuses_stacking_observables_synchronously(api):
     assert err.value.status_code == 404
 
 
+def test_rest_refuses_conditions_a_bench_test_does_not_take(api):
+    """An unknown condition, or a number where the test takes a name, is a 422 naming it (it
+    reached the bench test as a keyword and crashed the diagnosis: a 500 with a traceback)."""
+    for observable, conditions in (("drop.restitution", {"x": 1e7}),
+                                   ("slide.tan_tilt", {"n": 3}),
+                                   ("roll.tan_tilt", {"plate": 1.0}),
+                                   ("bulk.density", {"plate": "steel"})):
+        body = {"observations": [{"observable": observable, "conditions": conditions,
+                                  "mean": 0.5, "sd": 0.1, "n": 10}]}
+        with pytest.raises(ApiError) as err:
+            api.create_gap_diagnosis(body)
+        assert err.value.status_code == 422, observable
+        assert next(iter(conditions)) in json.dumps(err.value.detail), observable
+
+
 def test_rest_diagnosis_names_the_flattening_of_an_edge_rolled_nut(api):
     # lab data of a nut flattened 0.8 of the way to 12.8 mm (mu_r 0.40, simulated): laid flat
     # it rolls at tan 0.546, on its edge at 0.400; the axisymmetric model matches one only
