@@ -51,7 +51,20 @@ def require_token(
         )
 
 
+def has_token(request: Request) -> bool:
+    """Whether the request may see what only the operator should (host names, pids): it
+    carries the token, or the server sets none (then anyone may write anyway). Read from the
+    header here, not through the bearer scheme, so that the OpenAPI keeps the read public."""
+    expected = request.app.state.settings.token
+    if expected is None:
+        return True
+    scheme, _, given = request.headers.get("authorization", "").partition(" ")
+    return scheme.lower() == "bearer" and hmac.compare_digest(given.strip().encode(),
+                                                              expected.encode())
+
+
 ReadSession = Annotated[Session, Depends(read_session)]
+Operator = Annotated[bool, Depends(has_token)]
 DB = Annotated[Database, Depends(get_db)]
 CurrentSettings = Annotated[Settings, Depends(get_settings_dep)]
 Auth = [Depends(require_token)]

@@ -327,9 +327,11 @@ class QueuePublic(BaseModel):
 
 
 class WorkerPublic(_Out):
-    id: str
-    hostname: str
-    pid: int
+    id: str = Field(description="opaque (names neither host nor process)")
+    hostname: str | None = Field(
+        description="null unless the request carries the token (when the server sets one)")
+    pid: int | None = Field(
+        description="null unless the request carries the token (when the server sets one)")
     state: WorkerState = Field(description="lost: no heartbeat for three intervals")
     alive: bool
     current_job_id: int | None

@@ -410,6 +410,28 @@ def test_a_dead_worker_is_lost_not_busy(api: TestClient) -> None:
     assert w["state"] == "lost" and w["alive"] is False and w["current_job_id"] is None
 
 
+def test_public_reads_show_no_host_or_pid(api: TestClient, tmp_path: Path) -> None:
+    """Host names and pids only to the operator (the token); a worker's id, shown on jobs and
+    events, names neither."""
+    import os
+    import socket
+
+    from worker.runner import Worker
+
+    with _db(api).write_session() as s:
+        s.add(WorkerRecord(id="worker-1", hostname="build-host", pid=4242, state="idle",
+                           started_at=now(), heartbeat_at=now()))
+    for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": "tok"}):
+        w = api.get("/v1/workers", headers=headers).json()["data"][0]
+        assert w["hostname"] is None and w["pid"] is None, headers
+    w = api.get("/v1/workers", headers=TOKEN).json()["data"][0]
+    assert w["hostname"] == "build-host" and w["pid"] == 4242
+    spec = api.get("/openapi.json").json()["paths"]["/v1/workers"]["get"]
+    assert "security" not in spec  # still a public read
+    worker = Worker(Settings(db_path=tmp_path / "w.sqlite", warm_up=False))
+    assert socket.gethostname() not in worker.id and str(os.getpid()) not in worker.id
+
+
 def test_listing_simulations_takes_a_fixed_number_of_queries(api: TestClient) -> None:
     for seed in range(15):
         api.post("/v1/simulations", headers=TOKEN, json={"seed": seed, "replicates": 2})

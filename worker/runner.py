@@ -51,7 +51,9 @@ class Worker:
                  db: Database | None = None):
         self.settings = settings
         self.db = db or Database(settings.db_path, settings.busy_timeout_ms)
-        self.id = worker_id or f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+        # opaque: it is shown on public reads (jobs' lease owner, events); the host and pid are
+        # in the worker's record, shown to the operator only
+        self.id = worker_id or f"worker-{uuid.uuid4().hex[:12]}"
         self.retry = queue.RetryStrategy(max_attempts=settings.max_attempts)
         self._stop = threading.Event()
         self._lost = threading.Event()

@@ -9,7 +9,7 @@ from sqlalchemy import func, select
 
 from engine import ENGINE_VERSION
 from service import __version__, queue
-from service.deps import DB, CurrentSettings, ReadSession
+from service.deps import DB, CurrentSettings, Operator, ReadSession
 from service.models import Job, WorkerRecord, now
 from service.schemas import (
     HealthPublic,
@@ -50,10 +50,11 @@ def get_queue(session: ReadSession) -> QueuePublic:
 
 
 @router.get("/workers", response_model=WorkersPublic)
-def list_workers(session: ReadSession, settings: CurrentSettings,
+def list_workers(session: ReadSession, settings: CurrentSettings, operator: Operator,
                  include_stopped: bool = False) -> WorkersPublic:
     """Workers by their last heartbeat; ``alive`` when it is recent. A worker that stopped
-    beating without stopping (killed, its machine gone) shows as ``lost``, holding no job."""
+    beating without stopping (killed, its machine gone) shows as ``lost``, holding no job.
+    Host name and pid only to a request with the token (when the server sets one)."""
     q = select(WorkerRecord)
     if not include_stopped:
         q = q.where(WorkerRecord.state != "stopped")
@@ -67,6 +68,8 @@ def list_workers(session: ReadSession, settings: CurrentSettings,
             "engine_version", "started_at", "heartbeat_at")}
         if not alive and w.state != "stopped":  # it stopped beating without saying so
             fields.update(state="lost", current_job_id=None)
+        if not operator:
+            fields.update(hostname=None, pid=None)
         data.append(WorkerPublic.model_validate({**fields, "alive": alive}))
     return WorkersPublic(data=data, count=len(data))
 
