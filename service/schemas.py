@@ -33,6 +33,15 @@ Values = Annotated[dict[ParameterKey, float], Field(max_length=MAX_MAP_ENTRIES)]
 value's range is checked against ``/v1/parameter-specs``."""
 NamedValues = Annotated[dict[ParameterName, float], Field(max_length=MAX_MAP_ENTRIES)]
 """Values by a column name of a user's table (any name)."""
+RangedValues = Annotated[dict[ParameterKey, float], Field(
+    max_length=MAX_MAP_ENTRIES,
+    json_schema_extra={"properties": {
+        spec.name: {"type": "number", "minimum": spec.low, "maximum": spec.high,
+                    "description": f"{spec.description}" + (f" ({spec.unit})" if spec.unit
+                                                             else "")}
+        for spec in PARAMETER_SPECS.values()}})]
+"""Engine parameter values that are checked against the parameters' ranges (a set's values,
+values on top of a set): the OpenAPI gives each name its inclusive range."""
 
 
 class _In(BaseModel):
@@ -68,7 +77,9 @@ class StackingOverrides(_In):
                           "tube (the study's simulation); flush: fill to the rim (the lab)")
     cylinder_diameter_mm: float | None = Field(None, ge=30, le=1000)
     cylinder_height_mm: float | None = Field(None, ge=20, le=1000)
-    plate_radius_mm: float | None = Field(None, ge=30, le=5000)
+    plate_radius_mm: float | None = Field(
+        None, ge=30, le=5000, description="not below the cylinder's diameter (a rule across "
+                                          "fields, checked by the engine: a 422 names it)")
     lift_speed: float | None = Field(None, ge=0.001, le=1.0)
     factory_rate: float | None = Field(None, ge=1, le=10000)
     factory_interval: float | None = Field(None, ge=0.001, le=1.0)
@@ -122,8 +133,10 @@ class StackingOverrides(_In):
 #: angle, deg, and the most seeds one run may take (default 10).
 TargetSeDeg = Annotated[float | None, Field(ge=TARGET_SE_RANGE_DEG[0], le=TARGET_SE_RANGE_DEG[1],
                                             allow_inf_nan=False)]
-MaxReplicates = Annotated[JsonInt | None, Field(ge=2, le=MAX_REPLICATES,
-                                                description="cap of target_se_deg (default 10)")]
+MaxReplicates = Annotated[JsonInt | None, Field(
+    ge=3, le=MAX_REPLICATES,
+    description="cap of target_se_deg (default 10; at least the 3 seeds it starts with); only "
+                "with target_se_deg (a rule across fields: a 422 names it)")]
 
 
 # -- parameter sets --------------------------------------------------------------------------
@@ -148,7 +161,7 @@ class ParameterSetCreate(_In):
 
     name: str = Field(pattern=NAME_PATTERN, description="set name; a new version if it exists")
     description: str = Field("", max_length=2000)
-    values: Values = Field(default_factory=dict)
+    values: RangedValues = Field(default_factory=dict)
     base: SetReference | None = Field(
         None, description="start from this set ('name' or 'name@version')")
 
@@ -253,7 +266,7 @@ class SimulationCreate(_In):
     parameter_set: SetReference | None = Field(
         "study-calibrated", description="stored set 'name' or 'name@version'; None: defaults"
     )
-    parameters: Values = Field(default_factory=dict, description="values on top, SI")
+    parameters: RangedValues = Field(default_factory=dict, description="values on top, SI")
     preset: Preset = "quick"
     replicates: JsonInt = Field(1, ge=1, le=100)
     seed: JsonInt = Field(0, ge=0, le=2**31 - 1000)
@@ -321,9 +334,11 @@ class QueuePublic(BaseModel):
 
 
 class WorkerPublic(_Out):
-    id: str
-    hostname: str
-    pid: int
+    id: str = Field(description="opaque (names neither host nor process)")
+    hostname: str | None = Field(
+        description="null unless the request carries the token (when the server sets one)")
+    pid: int | None = Field(
+        description="null unless the request carries the token (when the server sets one)")
     state: WorkerState = Field(description="lost: no heartbeat for three intervals")
     alive: bool
     current_job_id: int | None
