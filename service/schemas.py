@@ -133,8 +133,7 @@ class StackingOverrides(_In):
 #: angle, deg, and the most seeds one run may take (default 10).
 TargetSeDeg = Annotated[float | None, Field(ge=TARGET_SE_RANGE_DEG[0], le=TARGET_SE_RANGE_DEG[1],
                                             allow_inf_nan=False)]
-MaxReplicates = Annotated[JsonInt | None, Field(
-    ge=3, le=MAX_REPLICATES,
+MaxReplicates = Annotated[json_int(ge=3, le=MAX_REPLICATES) | None, Field(
     description="cap of target_se_deg (default 10; at least the 3 seeds it starts with); only "
                 "with target_se_deg (a rule across fields: a 422 names it)")]
 

@@ -65,13 +65,22 @@ def _schema(app):  # type: ignore[no-untyped-def]
     return schemathesis.openapi.from_asgi("/openapi.json", app)
 
 
-def _run(app, examples: int) -> tuple[int, list[str]]:  # type: ignore[no-untyped-def]
+# Valid-looking diagnoses start a diagnosis process each (0.4 s for a refusal, minutes for a
+# request that runs); the default run leaves their positive cases to the slow run and to the
+# CLI run against `demcal serve` (docs in the module docstring). One such case failed once on
+# its first call in a fresh clone and passed when repeated; the cause is not yet known.
+HEAVY_POSITIVE = {"POST /v1/gap-diagnoses"}
+
+
+def _run(app, examples: int, skip_heavy: bool = False) -> tuple[int, list[str]]:  # type: ignore[no-untyped-def]
     """Run every operation with ``examples`` generated cases; (cases run, failures)."""
     schema = _schema(app)
     failures: list[str] = []
     n = 0
     operations = [result.ok() for result in schema.get_all_operations()]
     for operation, mode in itertools.product(operations, GenerationMode):
+        if skip_heavy and operation.label in HEAVY_POSITIVE and mode == GenerationMode.POSITIVE:
+            continue
         strategy = operation.as_strategy(generation_mode=mode)
         label = f"{operation.label} ({mode.value})"
 
@@ -94,9 +103,10 @@ def _run(app, examples: int) -> tuple[int, list[str]]:  # type: ignore[no-untype
     return n, failures
 
 
-def _check(app, fuzz_dir: Path, examples: int) -> None:  # type: ignore[no-untyped-def]
+def _check(app, fuzz_dir: Path, examples: int,  # type: ignore[no-untyped-def]
+           skip_heavy: bool = False) -> None:
     t0 = time.perf_counter()
-    n, failures = _run(app, examples)
+    n, failures = _run(app, examples, skip_heavy)
     print(f"schemathesis: {n} cases, {time.perf_counter() - t0:.0f} s, "
           f"{len(failures)} failing operation(s)")
     assert n > 0
@@ -105,7 +115,7 @@ def _check(app, fuzz_dir: Path, examples: int) -> None:  # type: ignore[no-untyp
 
 
 def test_generated_requests_get_documented_answers_and_no_server_error(app, fuzz_dir) -> None:  # type: ignore[no-untyped-def]
-    _check(app, fuzz_dir, int(os.environ.get("DEMCAL_FUZZ_EXAMPLES", "30")))
+    _check(app, fuzz_dir, int(os.environ.get("DEMCAL_FUZZ_EXAMPLES", "30")), skip_heavy=True)
 
 
 @pytest.mark.slow

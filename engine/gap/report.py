@@ -162,13 +162,23 @@ def summary_text(report: Mapping) -> str:
 
 
 def main() -> int:
+    """Read a request on stdin, write the report (or the refusal) as one JSON document on
+    stdout. Whatever the run itself prints, from Python or below it (a first compile, a
+    library's notice), goes to stderr, so stdout holds the answer and nothing else."""
+    import os
+
+    answer = os.fdopen(os.dup(1), "w")
+    os.dup2(2, 1)
+    sys.stdout = sys.stderr
     try:
         req = json.load(sys.stdin)
         report = run_request(req)
     except ParameterError as exc:
-        json.dump({"error": str(exc), "field": exc.field}, sys.stdout)
+        json.dump({"error": str(exc), "field": exc.field}, answer)
+        answer.flush()
         return 2
-    json.dump(report, sys.stdout, default=float)
+    json.dump(report, answer, default=float)
+    answer.flush()
     return 0
 
 
