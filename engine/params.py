@@ -118,6 +118,11 @@ BUILTIN_PARAMETER_SETS: dict[str, dict[str, float]] = {
 DEFAULT_PARAMETERS = STUDY_CALIBRATED
 
 
+#: Allowed time step, as a fraction of the Rayleigh time step of the smallest sphere (the one
+#: source: engine/dem/simulation.py checks it, the scene settings and scene JSON validate it).
+TIME_STEP_FRACTION_RANGE = (0.005, 0.5)
+
+
 def file_error_reason(exc: Exception) -> str:
     """The short reason of a failed file read: OSError's strerror, else the message
     (UnicodeDecodeError has no strerror)."""

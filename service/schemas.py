@@ -11,7 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_vali
 
 from engine.api import MAX_REPLICATES, TARGET_SE_RANGE_DEG
 from engine.params import PARAMETER_SPECS
-from engine.scenes.presets import AngleMethod, FillProtocol, PresetName
+from engine.scenes.presets import AngleMethod, FillProtocol, FlankReference, PresetName
 from service.edge import JsonInt, json_int
 
 Preset = PresetName
@@ -105,7 +105,7 @@ class StackingOverrides(_In):
         description="'nut' (the study's clump) or 'sphere:R_mm' (one sphere, R in "
                     f"[{TEMPLATE_RADIUS_MM[0]:g}, {TEMPLATE_RADIUS_MM[1]:g}] mm)")
     angle_method: AngleMethod | None = None
-    flank_from: Literal["axis", "crest"] | None = Field(
+    flank_from: FlankReference | None = Field(
         None, description="where a silhouette flank starts: the pile's axis or its crest")
     sleep_speed: float | None = Field(None, ge=0, le=0.1,
                                       description="m/s; 0: no sleeping bodies (docs/stacking.md)")

@@ -284,6 +284,14 @@ def response_value(result: Result | None, response: str = "angle_deg") -> float 
 def run_rows(session: Session, study: Study, confirmation_id: int | None = None,
              response: str = "angle_deg") -> list[StudyRunPublic]:
     """The study's runs (run order) with their job status and response."""
+    return _runs_with_seeds(session, study, confirmation_id, response)[0]
+
+
+def _runs_with_seeds(session: Session, study: Study, confirmation_id: int | None,
+                     response: str) -> tuple[list[StudyRunPublic], list[list[float]]]:
+    """``run_rows`` and, per run, the chosen response of each of its seeds when the run
+    replicated itself (``target_se_deg``; an empty list for a single-seed run), from one read
+    of the jobs and results."""
     runs = list(session.scalars(
         select(StudyRun).where(StudyRun.study_id == study.id,
                                StudyRun.confirmation_id.is_(None) if confirmation_id is None
@@ -295,6 +303,7 @@ def run_rows(session: Session, study: Study, confirmation_id: int | None = None,
     results = {r.id: r for r in session.scalars(select(Result).where(Result.id.in_(result_ids)))}
     names = factor_names(study)
     out = []
+    seeds: list[list[float]] = []
     for r in runs:
         job = jobs[r.job_id]
         res = results.get(job.result_id) if job.result_id is not None else None
@@ -304,7 +313,9 @@ def run_rows(session: Session, study: Study, confirmation_id: int | None = None,
             job_id=job.id, status=job.status,  # type: ignore[arg-type]
             angle_deg=res.angle_deg if res is not None else None,
             response=response_value(res, response)))
-    return out
+        values = (res.payload.get("values_deg") or {}) if res is not None else {}
+        seeds.append([float(v) for v in values.get(REPLICATE_KEYS[response], [])])
+    return out, seeds
 
 
 def responses_or_409(rows: Sequence[StudyRunPublic]) -> list[float]:
@@ -324,10 +335,9 @@ def design_with_response(session: Session, study: Study,
     if study.design_info.get("kind") == "path":
         raise Conflict(f"study {study.id} is a steepest-ascent path: it has no design matrix "
                        "to fit")
-    rows = run_rows(session, study, response=response)
+    rows, per_run = _runs_with_seeds(session, study, None, response)
     y = responses_or_409(rows)
     design = Design.from_dict(study.design_info["design"])
-    per_run = replicate_values(session, rows, response)
     if not any(len(v) > 1 for v in per_run):
         return design.with_response("angle", y)
     # adaptive runs: every seed is an observation of its design point, so the fit is that of
@@ -345,22 +355,6 @@ def design_with_response(session: Session, study: Study,
 
 REPLICATE_KEYS = {"angle_deg": "angle_deg", "silhouette_deg": "silhouette_deg",
                   "height_ratio_angle_deg": "height_ratio_angle_deg"}
-
-
-def replicate_values(session: Session, rows: Sequence[StudyRunPublic],
-                     response: str = "angle_deg") -> list[list[float]]:
-    """Per run, the chosen response of each of its seeds when the run replicated itself
-    (``target_se_deg``); an empty list for a single-seed run."""
-    jobs = {j.id: j for j in session.scalars(select(Job).where(
-        Job.id.in_([r.job_id for r in rows])))}
-    ids = [j.result_id for j in jobs.values() if j.result_id is not None]
-    results = {r.id: r for r in session.scalars(select(Result).where(Result.id.in_(ids)))}
-    out: list[list[float]] = []
-    for r in rows:
-        res = results.get(jobs[r.job_id].result_id)
-        values = (res.payload.get("values_deg") or {}) if res is not None else {}
-        out.append([float(v) for v in values.get(REPLICATE_KEYS[response], [])])
-    return out
 
 
 def path_plan(study: Study) -> AscentPlan:

@@ -114,3 +114,10 @@ def test_replicate_plan_refuses_bad_input(kw, field):
         api.replicate_plan(kw.get("replicates"), kw.get("target_se_deg"),
                            kw.get("min_replicates"), kw.get("max_replicates"))
     assert err.value.field == field
+
+
+def test_the_light_vocabulary_matches_the_measurement():
+    from engine.measure.repose import FLANK_REFERENCES as MEASURED
+    from engine.scenes.presets import FLANK_REFERENCES
+
+    assert FLANK_REFERENCES == MEASURED

@@ -30,7 +30,7 @@ from engine.dem.neighbours import build_pairs
 from engine.dem.state import BODY_FIXED, BODY_FREE
 from engine.dem.step import run_steps
 from engine.dem.templates import ClumpTemplate
-from engine.params import ParameterError
+from engine.params import TIME_STEP_FRACTION_RANGE, ParameterError
 
 
 def rayleigh_time_step(radius: float, density: float, shear_modulus: float, poisson: float):
@@ -43,8 +43,6 @@ def hertz_contact_time(m_star: float, r_star: float, e_star: float, v: float) ->
     return 2.87 * (m_star**2 / (r_star * e_star**2 * v)) ** 0.2
 
 
-# allowed time step, as a fraction of the Rayleigh time step of the smallest sphere
-TIME_STEP_FRACTION_RANGE = (0.005, 0.5)
 
 
 def check_time_step_fraction(fraction: float) -> float:

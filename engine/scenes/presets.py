@@ -23,7 +23,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Literal, get_args
 
-from engine.params import ParameterError
+from engine.params import TIME_STEP_FRACTION_RANGE, ParameterError
 
 #: The preset names, in the order users see them (the single source; Literal for schemas).
 PresetName = Literal["paper", "lab", "quick"]
@@ -34,13 +34,13 @@ PRESET_NAMES: tuple[str, ...] = get_args(PresetName)
 FillProtocol = Literal["overflow", "flush"]
 FILL_PROTOCOLS: tuple[str, ...] = get_args(FillProtocol)
 
-FLANK_REFERENCES = ("crest", "axis")  # as engine.measure.repose.FLANK_REFERENCES
+#: Where a silhouette flank starts (engine.measure.repose.FLANK_REFERENCES, which owns the
+#: measurement; that module loads scipy, which the API process need not: a test ties the two).
+FlankReference = Literal["crest", "axis"]
+FLANK_REFERENCES: tuple[str, ...] = get_args(FlankReference)
 
 AngleMethod = Literal["silhouette", "surface"]
 ANGLE_METHODS: tuple[str, ...] = get_args(AngleMethod)
-
-#: Allowed time-step fractions of the Rayleigh step (engine/dem checks the same range).
-TIME_STEP_FRACTION_RANGE = (0.005, 0.5)
 
 #: Largest template description accepted in settings (characters).
 MAX_TEMPLATE_CHARS = 20_000
