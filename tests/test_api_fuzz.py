@@ -68,8 +68,20 @@ def _schema(app):  # type: ignore[no-untyped-def]
 # Valid-looking diagnoses start a diagnosis process each (0.4 s for a refusal, minutes for a
 # request that runs); the default run leaves their positive cases to the slow run and to the
 # CLI run against `demcal serve` (docs in the module docstring). One such case failed once on
-# its first call in a fresh clone and passed when repeated; the cause is not yet known.
+# its first call in a fresh clone and passed when repeated: a negative case that was valid (only
+# its header was mutated) ran a 34 s diagnosis past the transport's 10 s default read timeout.
+# Each answer now gets ``REQUEST_TIMEOUT_S`` (a request that runs must be allowed to finish), and
+# the observation ranges are in the schema, so a nonsense measurement is a quick 422.
 HEAVY_POSITIVE = {"POST /v1/gap-diagnoses"}
+REQUEST_TIMEOUT_S = 600.0
+
+
+def _describe(exc: BaseException, depth: int = 0) -> str:
+    """An exception with its sub-exceptions (a hypothesis flaky report hides the cause)."""
+    text = f"{type(exc).__name__}: {str(exc)[:1500]}"
+    for sub in getattr(exc, "exceptions", ())[:3] if depth < 3 else ():
+        text += "\n  " + _describe(sub, depth + 1).replace("\n", "\n  ")
+    return text
 
 
 def _run(app, examples: int, skip_heavy: bool = False) -> tuple[int, list[str]]:  # type: ignore[no-untyped-def]
@@ -90,7 +102,7 @@ def _run(app, examples: int, skip_heavy: bool = False) -> tuple[int, list[str]]:
         def one(case) -> None:  # type: ignore[no-untyped-def]
             nonlocal n
             n += 1
-            case.call_and_validate(headers=TOKEN, checks=CHECKS)
+            case.call_and_validate(headers=TOKEN, checks=CHECKS, timeout=REQUEST_TIMEOUT_S)
 
         try:
             one()
@@ -99,7 +111,7 @@ def _run(app, examples: int, skip_heavy: bool = False) -> tuple[int, list[str]]:
         except KeyboardInterrupt:
             raise
         except BaseException as exc:  # noqa: BLE001 - a failure group; reported together
-            failures.append(f"{label}: {str(exc)[:1500]}")
+            failures.append(f"{label}: {_describe(exc)}")
     return n, failures
 
 
@@ -137,9 +149,17 @@ def test_the_schema_carries_every_rule_json_schema_can(app) -> None:  # type: ig
         spec = PARAMETER_SPECS["nut.poisson_ratio"]
         assert (ranges[spec.name]["minimum"], ranges[spec.name]["maximum"]) == (spec.low,
                                                                                 spec.high)
-    observable = schemas["GapObservation"]["properties"]["observable"]
-    assert observable["enum"] == ["bulk.density", "drop.restitution", "roll.tan_tilt",
-                                  "slide.tan_tilt"]
+    from engine.gap.observables import BENCH_OBSERVABLES, OBSERVABLES
+
+    for name in BENCH_OBSERVABLES:  # each bench observable: its mean's range and conditions
+        spec = OBSERVABLES[name]
+        title = "".join(p.capitalize() for p in name.replace(".", "_").split("_"))
+        obs = schemas[f"{title}Observation"]["properties"]
+        assert obs["observable"]["const"] == name
+        assert (obs["mean"]["minimum"], obs["mean"]["maximum"]) == (spec.low, spec.high)
+        conditions = schemas[f"{title}Conditions"]
+        assert set(conditions.get("properties", {})) == {c.name for c in spec.conditions}
+        assert conditions["additionalProperties"] is False
     assert schemas["ScreeningSettings"]["properties"]["factors"]["minItems"] == 1
     cap = schemas["SimulationCreate"]["properties"]["max_replicates"]["anyOf"][0]
     assert cap["minimum"] == 3

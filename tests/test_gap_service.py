@@ -88,3 +88,24 @@ def test_rest_diagnosis_names_the_flattening_of_an_edge_rolled_nut(api):
     lever = next(c for c in report["which"]["candidates"] if c["effect"] == "lever")
     assert lever["identifiable"] is False  # the waist sphere sits on the centre of mass
     assert api.get_gap_diagnosis(out["id"])["report"]["which"]["best"] == "flattened"
+
+
+def test_a_measurement_outside_its_range_is_refused_before_any_simulation(api):
+    """A restitution above 1, a negative tilt, a density of zero, an sd wider than the range:
+    not measurements of the test, so a 422 naming the field (at the edge, and in the engine's
+    own parse for the CLI), not a half-minute diagnosis of nonsense."""
+    from engine.gap.report import parse_request
+    from engine.params import ParameterError
+
+    for observable, key, value in (("drop.restitution", "mean", 1.2),
+                                   ("roll.tan_tilt", "mean", -7.4e280),
+                                   ("bulk.density", "mean", 0.0),
+                                   ("slide.tan_tilt", "sd", 50.0)):
+        obs = {"observable": observable, "mean": 0.5, "sd": 0.1, "n": 10, key: value}
+        with pytest.raises(ApiError) as err:
+            api.create_gap_diagnosis({"observations": [obs]})
+        assert err.value.status_code == 422, observable
+        assert key in json.dumps(err.value.detail), observable
+        with pytest.raises(ParameterError) as perr:
+            parse_request({"observations": [obs]})
+        assert perr.value.field == f"observations.0.{key}"

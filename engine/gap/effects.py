@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from engine.dem.templates import NUT_SPHERES_MM
+from engine.gap.observables import BENCH_OBSERVABLES as _BENCH
+from engine.gap.observables import OBSERVABLES
 from engine.scenes.bench import BenchModel
 
 __all__ = [
@@ -37,9 +39,8 @@ __all__ = [
 ]
 
 # observables of the bench tests (engine.scenes.bench) and of the stacking test
-BENCH_OBSERVABLES = frozenset({"drop.restitution", "slide.tan_tilt", "roll.tan_tilt",
-                               "bulk.density"})
-ALL_OBSERVABLES = BENCH_OBSERVABLES | {"stacking.angle"}
+BENCH_OBSERVABLES = frozenset(_BENCH)
+ALL_OBSERVABLES = frozenset(OBSERVABLES)
 
 # the real nut (study section 1), mm
 NUT_LENGTH_MM, NUT_WIDTH_MM, NUT_THICKNESS_MM = 24.9, 15.1, 12.8

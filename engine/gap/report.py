@@ -17,7 +17,6 @@ service runs diagnoses that way, in a child process, so the API process never lo
 from __future__ import annotations
 
 import json
-import math
 import sys
 from collections.abc import Mapping
 from pathlib import Path
@@ -30,6 +29,7 @@ from engine.gap.diagnose import (
     Observation,
     diagnose,
 )
+from engine.gap.observables import validate_observation
 from engine.params import BUILTIN_PARAMETER_SETS, ParameterError
 from engine.scenes.bench import BenchModel
 
@@ -46,10 +46,12 @@ def parse_request(req: Mapping[str, Any] | list) -> tuple[list[Observation], Ben
         raise ParameterError("observations", "a non-empty list is needed")
     if len(raw) > MAX_OBSERVATIONS:
         raise ParameterError("observations", f"at most {MAX_OBSERVATIONS}")
-    obs = [Observation.from_dict(o) for o in raw]
-    for i, o in enumerate(obs):
-        if not (math.isfinite(o.mean) and o.sd >= 0 and o.n >= 1):
-            raise ParameterError(f"observations[{i}]", "mean finite, sd >= 0, n >= 1")
+    for i, o in enumerate(raw):
+        if not isinstance(o, Mapping):
+            raise ParameterError(f"observations.{i}", "an object: observable, conditions, "
+                                 "mean, sd, n, role")
+    obs = [Observation.from_dict(validate_observation(f"observations.{i}", o))
+           for i, o in enumerate(raw)]
     params: dict[str, float] = {}
     set_name = req.get("parameter_set", "study-calibrated")
     if set_name is not None:

@@ -14,42 +14,63 @@ import logging
 import subprocess
 import sys
 import uuid
-from typing import Any
+from typing import Annotated, Any, Literal, Union
 
 from fastapi import APIRouter, HTTPException, status
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field, create_model
 
+from engine.gap.observables import (
+    BENCH_OBSERVABLES,
+    MAX_REPEATS,
+    OBSERVABLES,
+    ConditionSpec,
+    ObservableSpec,
+)
 from service.deps import Auth, CurrentSettings
 
 router = APIRouter(tags=["gap"])
 
 log = logging.getLogger(__name__)
-SYNC_OBSERVABLES = {"drop.restitution", "slide.tan_tilt", "roll.tan_tilt", "bulk.density"}
+SYNC_OBSERVABLES = set(BENCH_OBSERVABLES)
 MAX_SYNC_OBSERVATIONS = 12
-SYNC_CONDITIONS: dict[str, dict[str, type]] = {
-    "drop.restitution": {"plate": str, "height_m": float},
-    "slide.tan_tilt": {"plate": str},
-    "roll.tan_tilt": {"plate": str, "laid": str},
-    "bulk.density": {},
-}
-"""The conditions each bench test takes (``engine.scenes.bench``: its keyword settings; the
-run's n and seed are the diagnosis's own) and their type; the test checks the values."""
 TIMEOUT_S = 1800.0
 
 
-class GapObservation(BaseModel):
-    observable: str = Field(description="drop.restitution, slide.tan_tilt, roll.tan_tilt, "
-                                        "bulk.density",
-                            json_schema_extra={"enum": list[Any](sorted(SYNC_OBSERVABLES))})
-    conditions: dict[str, str | float] = Field(
-        default_factory=dict,
-        description="the test's settings: drop.restitution plate ('steel', 'nut'), height_m; "
-                    "slide.tan_tilt plate; roll.tan_tilt plate, laid ('thickness', 'width'); "
-                    "bulk.density none (a rule across fields: a 422 names an unknown one)")
-    mean: float
-    sd: float = Field(ge=0)
-    n: int = Field(ge=1, le=100000)
-    role: str = Field(default="", pattern="^(|calibration|held_out)$")
+def _condition_type(cond: ConditionSpec) -> Any:
+    if cond.choices:
+        return Literal[cond.choices]  # type: ignore[valid-type]
+    return Annotated[float, Field(ge=cond.low, le=cond.high,
+                                  description=f"{cond.description} ({cond.unit})")]
+
+
+def _observation_model(spec: ObservableSpec) -> type[BaseModel]:
+    """The request model of one observable, built from its spec (engine.gap.observables):
+    the mean's range, the test's conditions (names, choices and ranges) in the JSON Schema."""
+    title = "".join(part.capitalize() for part in spec.name.replace(".", "_").split("_"))
+    conditions = create_model(  # type: ignore[call-overload]
+        f"{title}Conditions", __config__=ConfigDict(extra="forbid"),
+        **{c.name: (_condition_type(c) | None, Field(default=None, description=c.description))
+           for c in spec.conditions})
+    unit = f" ({spec.unit})" if spec.unit else ""
+    return create_model(  # type: ignore[call-overload, no-any-return]
+        f"{title}Observation",
+        __doc__=f"One lab measurement of {spec.name}: {spec.description}.",
+        observable=(Literal[spec.name], ...),  # type: ignore[valid-type]
+        conditions=(conditions, Field(default_factory=conditions,
+                                      description="the test's settings (others are refused)")),
+        mean=(float, Field(ge=spec.low, le=spec.high, description=f"the mean{unit}")),
+        sd=(float, Field(ge=0, le=spec.high - spec.low,
+                         description=f"the sd over the repeats{unit}")),
+        n=(int, Field(ge=1, le=MAX_REPEATS, description="the number of repeats")),
+        role=(Literal["", "calibration", "held_out"], ""),
+    )
+
+
+OBSERVATION_MODELS = tuple(_observation_model(OBSERVABLES[n]) for n in BENCH_OBSERVABLES)
+GapObservation = Annotated[Union[OBSERVATION_MODELS],  # type: ignore[valid-type]  # noqa: UP007
+                           Field(discriminator="observable")]
+"""A bench-test observation; ``observable`` picks its model (the stacking angle is not served
+synchronously: ``demcal gap diagnose``)."""
 
 
 class GapDiagnosisCreate(BaseModel):
@@ -82,26 +103,12 @@ def create_gap_diagnosis(body: GapDiagnosisCreate,
                          settings: CurrentSettings) -> GapDiagnosisPublic:
     """Diagnose the observations against the model: where the gap lies, which effect explains
     it, how far it shrinks. Synchronous (minutes), bench-test observables only."""
-    for i, o in enumerate(body.observations):
-        if o.observable not in SYNC_OBSERVABLES:
-            raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, detail=[{
-                "loc": ["body", "observations", i, "observable"],
-                "msg": f"{o.observable!r} not served synchronously; allowed: "
-                       + ", ".join(sorted(SYNC_OBSERVABLES)) + " (the stacking angle: "
-                       "demcal gap diagnose)", "type": "value_error"}])
-        known = SYNC_CONDITIONS[o.observable]
-        for name, value in o.conditions.items():
-            kind = known.get(name)
-            if kind is None or isinstance(value, str) != (kind is str):
-                raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, detail=[{
-                    "loc": ["body", "observations", i, "conditions", name],
-                    "msg": (f"{o.observable} takes " + (", ".join(
-                        f"{k} ({'text' if t is str else 'a number'})" for k, t in known.items())
-                        or "no conditions")),
-                    "type": "value_error"}])
+    request = body.model_dump()
+    for o in request["observations"]:  # a condition not given takes the test's default
+        o["conditions"] = {k: v for k, v in o["conditions"].items() if v is not None}
     try:
         proc = subprocess.run([sys.executable, "-m", "engine.gap.report"],
-                              input=body.model_dump_json(), capture_output=True, text=True,
+                              input=json.dumps(request), capture_output=True, text=True,
                               timeout=TIMEOUT_S, check=False)
     except subprocess.TimeoutExpired:
         raise HTTPException(status.HTTP_504_GATEWAY_TIMEOUT,
