@@ -70,3 +70,74 @@ def test_pair_given_in_both_orders_with_different_values_is_refused():
                                          ("steel", "nut"): PairProperties(0.4, 1.5, 0.3),
                                          ("nut", "nut"): PAIR, ("steel", "steel"): PAIR})
     assert err.value.field == "pairs.steel-nut"  # the second, conflicting entry
+
+
+def _naive_wall_rows(sim: Simulation) -> set[int]:
+    """Rows s * nw + w of every sphere of an active body touching an active wall (overlap
+    > 0), by direct geometry: a plate's distance along its normal within its extent, a tube's
+    distance to its shell (axial coordinate clamped to its length, out at its radius)."""
+    sim.refresh()
+    rows = set()
+    act = np.isin(sim.s_body[: sim.ns], sim.active())
+    for s in np.flatnonzero(act):
+        p, r = sim.s_pos[s], sim.s_radius[s]
+        for w in range(sim.nw):
+            if not sim.w_active[w]:
+                continue
+            o = p - sim.w_point[w]
+            axis = sim.w_dir[w]
+            along = float(o @ axis)
+            radial = o - along * axis
+            if sim.w_kind[w] == 0:
+                touch = -r < along < r and np.linalg.norm(radial) <= sim.w_radius[w]
+            else:
+                rho = np.linalg.norm(radial)
+                h = min(max(along, 0.0), sim.w_length[w])
+                gap = np.hypot(along - h, rho - sim.w_radius[w])
+                touch = 0 < gap < r and rho > 0
+            if touch:
+                rows.add(int(s * sim.nw + w))
+    return rows
+
+
+def test_wall_candidates_hold_every_wall_contact_while_bodies_and_walls_move():
+    """The sphere-wall candidate rows (engine/dem/walls.py) are a superset of the touching
+    rows after every chunk of steps, ascending, while nuts fall onto a plate round a tube
+    that rises fast (the wall-displacement trigger), and after the tube is switched off."""
+    sim = _random_packing(11, 60, 0.08, [NUT_TEMPLATE])
+    sim.b_pos[: sim.nb] += (-0.04, -0.04, 0.01)
+    plate = sim.add_plane((0, 0, 0), (0, 0, 1), "nut", extent=0.06)
+    tube = sim.add_cylinder((0, 0, 0), (0, 0, 1), 0.03, 0.05, "nut")
+    touched = 0
+    for chunk in range(12):
+        if chunk == 4:
+            sim.set_wall_velocity(tube, (0.0, 0.0, 0.5))
+        if chunk == 9:
+            sim.w_active[tube] = 0
+        sim.run(300)
+        n = int(sim.stats[7])
+        cand = sim.w_cand[:n]
+        assert np.all(np.diff(cand) > 0)
+        naive = _naive_wall_rows(sim)
+        assert naive <= set(cand.tolist()), chunk
+        touched += len(naive)
+        # a row outside the list carries no history
+        outside = np.setdiff1d(np.arange(sim.ns * sim.nw), cand)
+        assert not np.any(sim.s_wall_hist[outside]), chunk
+    assert touched > 50 and plate == 0
+
+
+def test_a_wall_moving_onto_a_body_at_rest_is_felt():
+    """Nothing else moves, so only the wall's own displacement can trigger the rebuild that
+    brings the row into the candidates: a plate pressing down onto a floating nut pushes it."""
+    sim = Simulation([NUT], {("nut", "nut"): PAIR}, dt=2e-5, gravity=(0, 0, 0))
+    sim.add_body(NUT_TEMPLATE, "nut", (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
+    sim.add_plane((0, 0, 0.03), (0, 0, -1), "nut", velocity=(0.0, 0.0, -0.5))
+    seen = 0
+    for _ in range(40):
+        sim.run(100)
+        n = int(sim.stats[7])
+        naive = _naive_wall_rows(sim)
+        assert naive <= set(sim.w_cand[:n].tolist())
+        seen += len(naive)
+    assert seen > 0 and sim.b_vel[0, 2] < -0.1  # pushed along with the plate

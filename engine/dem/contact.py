@@ -235,15 +235,7 @@ def pair_forces(bodies, spheres, pairs, tables, model, n_pairs, dt):
         rsum = ri + rj
         d2 = dx * dx + dy * dy + dz * dz
         if d2 >= rsum * rsum:
-            # separated: the contact's history is dropped
-            hist = pairs.hist
-            roll = pairs.roll
-            hist[k, 0] = 0.0
-            hist[k, 1] = 0.0
-            hist[k, 2] = 0.0
-            roll[k, 0] = 0.0
-            roll[k, 1] = 0.0
-            roll[k, 2] = 0.0
+            clear_history(pairs.hist, pairs.roll, k)  # separated: its history is dropped
             continue
         n_contacts += 1
         dist = math.sqrt(d2)

@@ -78,13 +78,14 @@ def update_kinematics(bodies, spheres, nb):
         R = bodies.rot[b]
         quat_to_matrix(bodies.quat[b], R)
         # invI = R diag(1/I) R^T; a fixed body has no inverse inertia (it feels no torque)
-        for r in range(3):
-            for c in range(3):
+        for r in range(3):  # symmetric: the lower triangle mirrors the upper one
+            for c in range(r, 3):
                 acc = 0.0
                 if st == BODY_FREE:
                     for k in range(3):
                         acc += R[r, k] * R[c, k] / b_inertia[b, k]
                 b_invI[b, r, c] = acc
+                b_invI[b, c, r] = acc
         if st == BODY_FREE:
             for r in range(3):
                 b_omega[b, r] = (

@@ -30,6 +30,7 @@ from engine.dem.neighbours import build_pairs
 from engine.dem.state import BODY_FIXED, BODY_FREE
 from engine.dem.step import run_steps
 from engine.dem.templates import ClumpTemplate
+from engine.dem.walls import build_wall_candidates
 from engine.params import TIME_STEP_FRACTION_RANGE, ParameterError
 
 
@@ -221,6 +222,10 @@ class Simulation:
             self.s_wall_hist[:n_old] = old_h
             self.s_wall_roll[:n_old] = old_r
         self._hist_nw = nw
+        # the candidate rows index the histories: rebuilt before the next step
+        self.w_cand = np.zeros(ns_cap * max(nw, 1), dtype=np.int64)
+        self.stats[S.STAT_NWALLCAND] = 0
+        self.stats[S.STAT_NEED_REBUILD] = 1
         if not hasattr(self, "w_kind"):
             self.w_kind = np.zeros(0, dtype=np.int64)
             self.w_point = np.zeros((0, 3))
@@ -230,6 +235,7 @@ class Simulation:
             self.w_vel = np.zeros((0, 3))
             self.w_type = np.zeros(0, dtype=np.int64)
             self.w_active = np.zeros(0, dtype=np.int64)
+            self.w_point_build = np.zeros((0, 3))
             self.walls: list[Wall] = []
 
     @property
@@ -328,6 +334,7 @@ class Simulation:
         self.w_vel = np.vstack([self.w_vel, np.asarray(velocity, dtype=np.float64)])
         self.w_type = np.append(self.w_type, mat)
         self.w_active = np.append(self.w_active, 1)
+        self.w_point_build = np.vstack([self.w_point_build, self.w_point[-1]])
         self.nw += 1
         self._alloc_walls(self.nw)  # wall histories restart (walls are added before running)
         self.walls.append(Wall("plane" if kind == S.WALL_PLANE else "cylinder", material,
@@ -413,8 +420,10 @@ class Simulation:
     def run(self, nsteps: int) -> None:
         """Advance nsteps time steps (grows the pair buffers when the kernel asks)."""
         done = 0
-        if self._walls_changed() and self.n_sleeping:
-            self.wake()  # a wall a sleeper rests on may have gone
+        if self._walls_changed():
+            self.stats[S.STAT_NEED_REBUILD] = 1  # the sphere-wall candidates
+            if self.n_sleeping:
+                self.wake()  # a wall a sleeper rests on may have gone
         active_spheres = int(self.b_count[: self.nb][self.b_state[: self.nb] != 0].sum())
         while done < nsteps:
             got = run_steps(nsteps - done, self._config(), self._bodies(), self._spheres(),
@@ -444,6 +453,8 @@ class Simulation:
                 break
             self._alloc_pairs(int(-got * 1.5) + 64)
         self.stats[S.STAT_NPAIRS] = got
+        self.stats[S.STAT_NWALLCAND] = build_wall_candidates(
+            self._bodies(), self._spheres(), self._walls(), self.ns, self.nw, self.skin)
         self.stats[S.STAT_NEED_REBUILD] = 0
         self._n_pairs_kept = got
         self.s_pos_build[: self.ns] = self.s_pos[: self.ns]
@@ -475,7 +486,7 @@ class Simulation:
 
     def _walls(self) -> S.Walls:
         return S.Walls(self.w_kind, self.w_point, self.w_dir, self.w_radius, self.w_length,
-                       self.w_vel, self.w_type, self.w_active)
+                       self.w_vel, self.w_type, self.w_active, self.w_point_build, self.w_cand)
 
     def _config(self) -> S.Config:
         g = self.gravity

@@ -26,7 +26,9 @@ Walls (NW)
     kind 0 plane / 1 finite open cylinder; point (plane point, or cylinder base centre); axis
     (plane normal into the domain, or cylinder axis); radius (plane extent radius about its
     point, inf for unbounded; cylinder radius); length (cylinder length along the axis); vel
-    (NW,3) prescribed velocity; type material; active.
+    (NW,3) prescribed velocity; type material; active; point_build (NW,3) point at the last
+    candidate build; cand (NS*NW,) the sphere-wall candidate rows s * NW + w, ascending, the
+    first stats[STAT_NWALLCAND] of them in use (engine/dem/walls.py).
 Tables (NT,NT): e_star, g_star, beta, mu_s, mu_r, k_coh (``materials.PairTables``).
 Model: the variant id of each sub-model slot (``materials.MODEL_TABLE``) and the one float
     option (epsd_damping_ratio).
@@ -52,7 +54,8 @@ Spheres = namedtuple(
     "Spheres", ["local", "radius", "type", "body", "pos", "pos_build", "wall_hist", "wall_roll"]
 )
 Pairs = namedtuple("Pairs", ["i", "j", "key", "hist", "roll"])
-Walls = namedtuple("Walls", ["kind", "point", "axis", "radius", "length", "vel", "type", "active"])
+Walls = namedtuple("Walls", ["kind", "point", "axis", "radius", "length", "vel", "type", "active",
+                             "point_build", "cand"])
 Tables = namedtuple("Tables", ["e_star", "g_star", "beta", "mu_s", "mu_r", "k_coh"])
 # one field per slot of materials.MODEL_TABLE, in its order, then the float option
 Model = namedtuple("Model", [*MODEL_CHOICES, "epsd_damping_ratio"])
@@ -72,8 +75,8 @@ WALL_PLANE, WALL_CYLINDER = 0, 1
 
 # stats (int64 array the step loop reports through): slots and status codes
 STAT_NPAIRS, STAT_REBUILDS, STAT_NEED_REBUILD, STAT_STATUS, STAT_NCONTACTS = 0, 1, 2, 3, 4
-# sleepers now; steps since the last fall-asleep pass
-STAT_NSLEEPING, STAT_SLEEP_CLOCK = 5, 6
+# sleepers now; steps since the last fall-asleep pass; sphere-wall candidate rows
+STAT_NSLEEPING, STAT_SLEEP_CLOCK, STAT_NWALLCAND = 5, 6, 7
 STATUS_OK, STATUS_PAIR_OVERFLOW = 0, 1
 N_STATS = 8
 

@@ -14,13 +14,14 @@ from engine.dem.state import (
     STAT_NEED_REBUILD,
     STAT_NPAIRS,
     STAT_NSLEEPING,
+    STAT_NWALLCAND,
     STAT_REBUILDS,
     STAT_SLEEP_CLOCK,
     STAT_STATUS,
     STATUS_OK,
     STATUS_PAIR_OVERFLOW,
 )
-from engine.dem.walls import wall_forces
+from engine.dem.walls import build_wall_candidates, wall_forces, wall_moved
 
 
 @njit
@@ -28,8 +29,9 @@ def run_steps(nsteps, config, bodies, spheres, pairs, walls, tables, model, stat
     """Advance the scene by up to nsteps steps; return the number of steps done.
 
     Stops early (stats[STAT_STATUS] = STATUS_PAIR_OVERFLOW, stats[STAT_NPAIRS] = -needed) when
-    the pair buffers are too small; the caller grows them and calls again. The list is rebuilt
-    when a sphere has moved more than skin/2 since the last build or stats[STAT_NEED_REBUILD].
+    the pair buffers are too small; the caller grows them and calls again. The lists (sphere
+    pairs and sphere-wall candidates) are rebuilt when a sphere or a wall has moved more than
+    skin/2 since the last build, or on stats[STAT_NEED_REBUILD].
     With config.sleep_speed > 0, sleeping bodies are woken and put to sleep before the forces
     (engine/dem/sleep.py); stats[STAT_NSLEEPING] counts them.
     """
@@ -43,7 +45,8 @@ def run_steps(nsteps, config, bodies, spheres, pairs, walls, tables, model, stat
     stats[STAT_STATUS] = STATUS_OK
     for step in range(nsteps):
         max_d2 = update_kinematics(bodies, spheres, nb)
-        if stats[STAT_NEED_REBUILD] != 0 or max_d2 > half_skin2:
+        if stats[STAT_NEED_REBUILD] != 0 or max_d2 > half_skin2 or \
+                wall_moved(walls, nw) > half_skin2:
             got = build_pairs(bodies, spheres, pairs, nb, skin, n_pairs)
             if got < 0:
                 stats[STAT_STATUS] = STATUS_PAIR_OVERFLOW
@@ -53,6 +56,7 @@ def run_steps(nsteps, config, bodies, spheres, pairs, walls, tables, model, stat
             stats[STAT_NPAIRS] = n_pairs
             stats[STAT_REBUILDS] += 1
             stats[STAT_NEED_REBUILD] = 0
+            stats[STAT_NWALLCAND] = build_wall_candidates(bodies, spheres, walls, ns, nw, skin)
             for s in range(ns):
                 for k in range(3):
                     spheres.pos_build[s, k] = spheres.pos[s, k]
@@ -69,7 +73,7 @@ def run_steps(nsteps, config, bodies, spheres, pairs, walls, tables, model, stat
                 bodies.torque[b, k] = 0.0
             bodies.roll[b] = 0.0
         nc = pair_forces(bodies, spheres, pairs, tables, model, n_pairs, dt)
-        nc += wall_forces(bodies, spheres, walls, tables, model, ns, nw, dt)
+        nc += wall_forces(bodies, spheres, walls, tables, model, stats[STAT_NWALLCAND], nw, dt)
         stats[STAT_NCONTACTS] = nc
         integrate(bodies, nb, config.gravity, dt, model)
         for w in range(nw):
