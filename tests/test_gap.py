@@ -73,3 +73,23 @@ def test_tiny_blind_benchmark_finds_the_flattening_and_blames_nothing_without_it
     assert flat["magnitude_recovered"] == pytest.approx(flat["magnitude"], rel=0.3)
     # once modelled, the held-out gap shrinks by at least half
     assert flat["held_out_rms_after"] <= 0.5 * flat["held_out_rms_before"]
+
+
+def test_kernel_rattling_keeps_the_nuts_mass_and_takes_energy_from_the_drop():
+    """A kernel in a 1 mm gap (the effect at twice its reference): shell + kernel weigh what
+    the nut weighs, the kernel stays in its cavity, and the rebound loses energy to the rattle:
+    the drop test's restitution falls well beyond its replicate noise."""
+    from engine.scenes.bench import _add_nut, _simulation, drop_test
+
+    base = BenchModel(parameters=STUDY_MEASURED)
+    model = EFFECTS["kernel"].apply(base, 1.0)
+    tpl = model.template()
+    sim = _simulation(model, float(tpl.sphere_radius.min()))
+    body = _add_nut(sim, model, tpl, (0.0, 0.0, 0.05), (1.0, 0.0, 0.0, 0.0))
+    nut_mass = STUDY_MEASURED["nut.density"] * tpl.volume
+    assert sim.b_mass[: sim.nb].sum() == pytest.approx(nut_mass, rel=1e-12)
+    assert sim.nb == body + 2 and sim.b_hidden[body + 1] == 1
+    plain = drop_test(base, "steel", n=12, seed=1)
+    rattled = drop_test(model, "steel", n=12, seed=1)
+    se = np.hypot(np.std(plain.values), np.std(rattled.values)) / np.sqrt(12)
+    assert np.mean(plain.values) - np.mean(rattled.values) > 3 * se

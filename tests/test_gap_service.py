@@ -28,7 +28,7 @@ def test_gap_effects_lists_the_library(capsys):
     assert main(["gap", "effects"]) == 0
     out = capsys.readouterr().out
     for name in ("flattened", "spread", "cohesion", "rolling_form", "lever", "smoother",
-                 "fill_protocol", "lift_speed", "angle_method"):
+                 "kernel", "fill_protocol", "lift_speed", "angle_method"):
         assert name in out
 
 

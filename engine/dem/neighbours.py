@@ -36,8 +36,9 @@ def build_pairs(bodies, spheres, pairs, nb, skin, n_old):
     bmax = 0.0
     lo = np.full(3, np.inf)
     hi = np.full(3, -np.inf)
+    b_hidden = bodies.hidden
     for b in range(nb):
-        if b_state[b] == BODY_INACTIVE:
+        if b_state[b] == BODY_INACTIVE or b_hidden[b]:
             continue
         n_act += 1
         if b_bound[b] > bmax:
@@ -62,7 +63,7 @@ def build_pairs(bodies, spheres, pairs, nb, skin, n_old):
     body_cell = np.empty(nb, dtype=np.int64)
     cell_count = np.zeros(ncell + 1, dtype=np.int64)
     for b in range(nb):
-        if b_state[b] == BODY_INACTIVE:
+        if b_state[b] == BODY_INACTIVE or b_hidden[b]:  # a kernel: felt through its tether
             body_cell[b] = -1
             continue
         cx = int((b_pos[b, 0] - lo[0]) / cell)

@@ -146,6 +146,13 @@ class Simulation:
         self._alloc_bodies(body_capacity, body_capacity * 8)
         self._alloc_pairs(4 * body_capacity * 8)
         self._alloc_walls(0)
+        self.t_shell = np.zeros(0, dtype=np.int64)  # kernels inside shells (engine/dem/cavity)
+        self.t_sphere = np.zeros(0, dtype=np.int64)
+        self.t_offset = np.zeros((0, 3))
+        self.t_radius = np.zeros(0)
+        self.t_type = np.zeros(0, dtype=np.int64)
+        self.t_hist = np.zeros((0, 3))
+        self.t_roll = np.zeros((0, 3))
         self.body_template: list[int] = []
         self.templates: list[ClumpTemplate] = []
         self.min_sphere_radius = math.inf
@@ -182,6 +189,7 @@ class Simulation:
         self.b_roll = grow(g(self, "b_roll", None), nb_cap)
         self.b_asleep = grow(g(self, "b_asleep", None), nb_cap, np.int64)
         self.b_calm = grow(g(self, "b_calm", None), nb_cap)
+        self.b_hidden = grow(g(self, "b_hidden", None), nb_cap, np.int64)
         old_ns_cap = int(g(self, "s_radius").shape[0]) if hasattr(self, "s_radius") else 0
         if ns_cap != old_ns_cap:
             self.s_local = grow(g(self, "s_local", None), (ns_cap, 3))
@@ -358,12 +366,48 @@ class Simulation:
     def set_wall_velocity(self, wall: int, velocity: Sequence[float]) -> None:
         self.w_vel[wall] = velocity
 
+    def add_kernel(self, shell: int, radius: float, material: str, cavity_radius: float,
+                   offset: Sequence[float] = (0.0, 0.0, 0.0)) -> int:
+        """A kernel inside shell body ``shell``: a free sphere of ``radius`` (m) and
+        ``material``, in a spherical cavity of ``cavity_radius`` centred at ``offset`` (the
+        shell's body frame, m), touching only the cavity wall (engine/dem/cavity.py). It starts
+        at the cavity's centre with the shell's velocity. Returns the kernel's body index. The
+        shell's own mass is unchanged: give the shell's material the density that leaves the
+        nut's total mass right. Not with sleeping bodies (a tether is no Verlet-list pair)."""
+        if self.sleep is not None:
+            raise ParameterError("kernel", "kernels and sleeping bodies do not combine")
+        if not (0 <= shell < self.nb) or self.b_state[shell] == 0:
+            raise ParameterError("kernel.shell", f"no such body {shell}")
+        if not (radius > 0 and cavity_radius > radius and math.isfinite(cavity_radius)):
+            raise ParameterError("kernel.cavity_radius",
+                                 "the cavity must be larger than the kernel (both > 0)")
+        from engine.dem.templates import make_template
+
+        local = np.asarray(offset, dtype=np.float64).reshape(3)
+        R = quat_to_matrix(self.b_quat[shell])
+        centre = self.b_pos[shell] + R @ local
+        tpl = make_template([(0.0, 0.0, 0.0, radius)], name="kernel", units="m")
+        omega = self.b_omega[shell]
+        vel = self.b_vel[shell] + np.cross(omega, centre - self.b_pos[shell])
+        body = self.add_body(tpl, material, centre, self.b_quat[shell], velocity=vel)
+        self.b_hidden[body] = 1
+        self.t_shell = np.append(self.t_shell, shell)
+        self.t_sphere = np.append(self.t_sphere, self.b_first[body])
+        self.t_offset = np.vstack([self.t_offset, local])
+        self.t_radius = np.append(self.t_radius, float(cavity_radius))
+        self.t_type = np.append(self.t_type, self.s_type[self.b_first[shell]])
+        self.t_hist = np.vstack([self.t_hist, np.zeros(3)])
+        self.t_roll = np.vstack([self.t_roll, np.zeros(3)])
+        return body
+
     # ------------------------------------------------------------------ sleeping bodies
     def set_sleep(self, sleep: SleepSettings | None) -> None:
         """Enable sleeping bodies with these thresholds, or disable them (None: every sleeper
         wakes). Off by default."""
         if sleep is not None:
             sleep.validate()
+            if getattr(self, "t_shell", np.zeros(0)).size:
+                raise ParameterError("sleep", "kernels and sleeping bodies do not combine")
         else:
             self.wake()
         self.sleep = sleep
@@ -406,6 +450,9 @@ class Simulation:
     def remove_bodies(self, bodies: np.ndarray) -> None:
         """Deactivate bodies (they leave the scene; their slots are not reused)."""
         bodies = np.asarray(bodies, dtype=np.int64)
+        if bodies.size and self.t_shell.size:  # a shell's kernel leaves with it
+            kernels = self.s_body[self.t_sphere[np.isin(self.t_shell, bodies)]]
+            bodies = np.union1d(bodies, kernels)
         if bodies.size:
             if self.n_sleeping:
                 self._wake_partners(bodies)
@@ -427,7 +474,7 @@ class Simulation:
         active_spheres = int(self.b_count[: self.nb][self.b_state[: self.nb] != 0].sum())
         while done < nsteps:
             got = run_steps(nsteps - done, self._config(), self._bodies(), self._spheres(),
-                            self._pairs(), self._walls(), self._tables_record,
+                            self._pairs(), self._walls(), self._tethers(), self._tables_record,
                             self._model_record, self.stats)
             done += got
             self.steps += got
@@ -475,7 +522,7 @@ class Simulation:
         return S.Bodies(self.b_state, self.b_pos, self.b_vel, self.b_quat, self.b_angmom,
                         self.b_omega, self.b_invmass, self.b_inertia, self.b_bound, self.b_first,
                         self.b_count, self.b_rot, self.b_invI, self.b_force, self.b_torque,
-                        self.b_roll, self.b_asleep, self.b_calm)
+                        self.b_roll, self.b_asleep, self.b_calm, self.b_hidden)
 
     def _spheres(self) -> S.Spheres:
         return S.Spheres(self.s_local, self.s_radius, self.s_type, self.s_body, self.s_pos,
@@ -487,6 +534,10 @@ class Simulation:
     def _walls(self) -> S.Walls:
         return S.Walls(self.w_kind, self.w_point, self.w_dir, self.w_radius, self.w_length,
                        self.w_vel, self.w_type, self.w_active, self.w_point_build, self.w_cand)
+
+    def _tethers(self) -> S.Tethers:
+        return S.Tethers(self.t_shell, self.t_sphere, self.t_offset, self.t_radius, self.t_type,
+                         self.t_hist, self.t_roll)
 
     def _config(self) -> S.Config:
         g = self.gravity

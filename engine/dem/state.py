@@ -15,7 +15,9 @@ Bodies (rigid clumps; capacity NB)
     frame inverse inertia (derived); force, torque (NB,3) and roll (NB,) accumulators (roll:
     the summed type A rolling moment magnitude, applied by the integrator); asleep (NB,) sleep
     state (AWAKE / ASLEEP; WAKING and CANDIDATE only inside the sleep kernels) and calm_time
-    (NB,) s, how long the body has been below the sleep speed (engine/dem/sleep.py).
+    (NB,) s, how long the body has been below the sleep speed (engine/dem/sleep.py); hidden
+    (NB,) 1 for a body felt only through its tether (a kernel inside a shell,
+    engine/dem/cavity.py): left out of the pair list and the wall candidates.
 Spheres (elements; capacity NS)
     local (NS,3) centre in the body frame; radius; type (material index); body; pos (NS,3)
     space position (derived); pos_build (NS,3) position at the last list build; wall_hist,
@@ -29,6 +31,10 @@ Walls (NW)
     (NW,3) prescribed velocity; type material; active; point_build (NW,3) point at the last
     candidate build; cand (NS*NW,) the sphere-wall candidate rows s * NW + w, ascending, the
     first stats[STAT_NWALLCAND] of them in use (engine/dem/walls.py).
+Tethers (NK: kernels inside shells, engine/dem/cavity.py)
+    shell (NK,) the shell's body; sphere (NK,) the kernel's (only) sphere; offset (NK,3) the
+    cavity's centre in the shell's body frame; radius (NK,) the cavity's radius; type (NK,) the
+    shell's material; hist, roll (NK,3) the contact's histories.
 Tables (NT,NT): e_star, g_star, beta, mu_s, mu_r, k_coh (``materials.PairTables``).
 Model: the variant id of each sub-model slot (``materials.MODEL_TABLE``) and the one float
     option (epsd_damping_ratio).
@@ -48,12 +54,13 @@ from engine.dem.materials import MODEL_CHOICES, ModelSpec, PairTables
 Bodies = namedtuple(
     "Bodies",
     ["state", "pos", "vel", "quat", "angmom", "omega", "invmass", "inertia", "bound", "first",
-     "count", "rot", "inv_inertia", "force", "torque", "roll", "asleep", "calm_time"],
+     "count", "rot", "inv_inertia", "force", "torque", "roll", "asleep", "calm_time", "hidden"],
 )
 Spheres = namedtuple(
     "Spheres", ["local", "radius", "type", "body", "pos", "pos_build", "wall_hist", "wall_roll"]
 )
 Pairs = namedtuple("Pairs", ["i", "j", "key", "hist", "roll"])
+Tethers = namedtuple("Tethers", ["shell", "sphere", "offset", "radius", "type", "hist", "roll"])
 Walls = namedtuple("Walls", ["kind", "point", "axis", "radius", "length", "vel", "type", "active",
                              "point_build", "cand"])
 Tables = namedtuple("Tables", ["e_star", "g_star", "beta", "mu_s", "mu_r", "k_coh"])

@@ -1,8 +1,10 @@
-"""The step loop: kinematics -> neighbour list (when due) -> contact forces -> integration ->
-walls moved; everything inside one jitted call so no Python runs between steps."""
+"""The step loop: kinematics -> neighbour lists (when due) -> contact forces (pairs, walls,
+kernels in their cavities) -> integration -> walls moved; everything inside one jitted call so
+no Python runs between steps."""
 
 from __future__ import annotations
 
+from engine.dem.cavity import cavity_forces
 from engine.dem.contact import pair_forces
 from engine.dem.integrate import integrate
 from engine.dem.jit import njit
@@ -25,7 +27,7 @@ from engine.dem.walls import build_wall_candidates, wall_forces, wall_moved
 
 
 @njit
-def run_steps(nsteps, config, bodies, spheres, pairs, walls, tables, model, stats):
+def run_steps(nsteps, config, bodies, spheres, pairs, walls, tethers, tables, model, stats):
     """Advance the scene by up to nsteps steps; return the number of steps done.
 
     Stops early (stats[STAT_STATUS] = STATUS_PAIR_OVERFLOW, stats[STAT_NPAIRS] = -needed) when
@@ -74,6 +76,8 @@ def run_steps(nsteps, config, bodies, spheres, pairs, walls, tables, model, stat
             bodies.roll[b] = 0.0
         nc = pair_forces(bodies, spheres, pairs, tables, model, n_pairs, dt)
         nc += wall_forces(bodies, spheres, walls, tables, model, stats[STAT_NWALLCAND], nw, dt)
+        if tethers.shell.shape[0] > 0:
+            nc += cavity_forces(bodies, spheres, tethers, tables, model, dt)
         stats[STAT_NCONTACTS] = nc
         integrate(bodies, nb, config.gravity, dt, model)
         for w in range(nw):

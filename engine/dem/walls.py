@@ -84,12 +84,13 @@ def wall_overlap(walls, w, px, py, pz, r, grow):
 def build_wall_candidates(bodies, spheres, walls, ns, nw, skin):
     """Rebuild the sphere-wall candidate rows (module docstring) into walls.cand, ascending;
     every row left out has its history cleared (it is farther than the skin, so it was not in
-    contact at the last step either). Spheres of inactive bodies are left out. Returns the
-    number of rows; walls.point_build records where the walls were."""
+    contact at the last step either). Spheres of inactive and hidden bodies are left out.
+    Returns the number of rows; walls.point_build records where the walls were."""
     n = 0
     s_pos = spheres.pos
     for s in range(ns):
-        live = bodies.state[spheres.body[s]] != BODY_INACTIVE
+        a = spheres.body[s]
+        live = bodies.state[a] != BODY_INACTIVE and bodies.hidden[a] == 0
         for w in range(nw):
             h = s * nw + w
             keep = False

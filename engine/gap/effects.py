@@ -11,10 +11,9 @@ observable: every effect acts through the simulation.
 
 Users add their own with ``register_effect(Effect(name, ..., apply_fn=...))``.
 
-Left out: kernel rattling inside the shell. It needs an inner body whose contact with the
-shell acts from inside a closed surface (the kernel lies inside the shell's element spheres,
-where the sphere-sphere law would push it out at once); that is a new contact kind in the
-kernels, which this layer does not change.
+Kernel rattling puts a kernel body inside each dropped and rolled nut, held in a spherical
+cavity and touching it from inside (engine/dem/cavity.py); the glued slide groups, the nut
+plates, the bulk-density fill and the stacking scene take none.
 """
 
 from __future__ import annotations
@@ -176,6 +175,10 @@ def _smoother(model: BenchModel, a: float) -> BenchModel:
     return model.updated(template_mm=smoother_spheres(n), template_name=f"nut-{n}")
 
 
+def _kernel(model: BenchModel, a: float) -> BenchModel:
+    return model.updated(kernel={**dict(model.kernel), "gap_mm": a})
+
+
 def _stacking_override(key: str, value_of: Callable[[float], object]):
     def apply(model: BenchModel, a: float) -> BenchModel:
         st = dict(model.stacking)
@@ -207,6 +210,10 @@ for _effect in (
     Effect("smoother", "a smoother clump: more spheres along the same outline (magnitude: "
            "extra sphere pairs, 3 = 13 spheres)", "sphere pairs", 3.0, (0.0, 6.0), _smoother,
            BENCH_OBSERVABLES),
+    Effect("kernel", "kernel rattling inside the shell: a 6 mm kernel (1.0 g of the nut's "
+           "2.08 g, restitution 0.2 on the shell; engine.scenes.bench.KERNEL_DEFAULTS) in a "
+           "spherical cavity; magnitude: the gap between kernel and shell", "mm", 0.5,
+           (0.0, 1.5), _kernel, frozenset({"drop.restitution", "roll.tan_tilt"})),
     Effect("fill_protocol", "the lab's protocol differs from the simulated one: overfilled "
            "(500 nuts generated, most spill round the tube) instead of filled to the rim",
            "switch", 1.0, (0.0, 1.0), _stacking_override("n_particles", lambda a: 500),

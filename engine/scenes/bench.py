@@ -33,6 +33,7 @@ from engine.dem.materials import Material, ModelSpec, PairProperties
 from engine.dem.simulation import (
     Simulation,
     check_time_step_fraction,
+    hertz_contact_time,
     quat_to_matrix,
     random_quaternions,
     rayleigh_time_step,
@@ -73,6 +74,8 @@ class BenchModel:
         ``model["cohesion"] == "sjkr"``)
     protocol : bench protocol settings (``DEFAULT_PROTOCOL`` keys)
     stacking : stacking-test settings (``engine.api.run_stacking_angle`` preset, overrides)
+    kernel : a kernel inside each dropped and rolled nut (``KERNEL_DEFAULTS`` keys; off while
+        ``gap_mm`` is 0; engine/dem/cavity.py)
     """
 
     parameters: Mapping[str, float] = field(default_factory=dict)
@@ -84,6 +87,7 @@ class BenchModel:
     cohesion: Mapping[str, float] = field(default_factory=dict)
     protocol: Mapping[str, float | str] = field(default_factory=dict)
     stacking: Mapping[str, Any] = field(default_factory=dict)
+    kernel: Mapping[str, float] = field(default_factory=dict)
 
     def with_parameters(self, **changes: float) -> BenchModel:
         """A copy with some public parameters changed (names with '-' and '.': use a dict)."""
@@ -139,6 +143,43 @@ DEFAULT_PROTOCOL: dict[str, float | str] = {
     "bulk_diameter_mm": 80.0,
     "bulk_height_mm": 150.0,
 }
+
+
+KERNEL_DEFAULTS: dict[str, float] = {
+    "gap_mm": 0.0,  # cavity radius minus kernel radius; 0 = no kernel
+    "radius_mm": 6.0,  # a sphere inside the 7.5 mm central element
+    "density": 1100.0,  # kg/m3, a moist kernel (about 1.0 g of the nut's 2.08 g)
+    "restitution": 0.2,  # kernel on shell: a soft, wet kernel
+    "friction": 0.5,
+}
+"""The kernel's assumed properties (the study measured none of them); the shell's density is
+lowered so that shell + kernel keep the nut's measured mass."""
+KERNEL_STEPS_PER_CONTACT = 30
+"""The time step resolves the kernel's contact with its socket (stiff: R* = r R_c/(R_c - r))
+in at least this many steps at 2 m/s, the drop test's impact speed."""
+
+
+def kernel_settings(model: BenchModel) -> dict[str, float] | None:
+    """The kernel's settings, or None when the model has none."""
+    unknown = set(model.kernel) - set(KERNEL_DEFAULTS)
+    if unknown:
+        raise ParameterError("kernel", "unknown setting(s) " + ", ".join(sorted(unknown))
+                             + "; known: " + ", ".join(KERNEL_DEFAULTS))
+    k = {**KERNEL_DEFAULTS, **{key: float(v) for key, v in model.kernel.items()}}
+    if k["gap_mm"] <= 0.0:
+        return None
+    if not (0 < k["radius_mm"] and k["radius_mm"] + k["gap_mm"] <= 7.5):
+        raise ParameterError("kernel.gap_mm", "the cavity (radius + gap) must fit inside the "
+                             "7.5 mm central element")
+    if not (100.0 <= k["density"] <= 3000.0 and 0.01 <= k["restitution"] <= 1.0
+            and 0.0 <= k["friction"] <= 2.0):
+        raise ParameterError("kernel", "density [100, 3000] kg/m3, restitution [0.01, 1], "
+                             "friction [0, 2]")
+    return k
+
+
+def _kernel_mass(k: Mapping[str, float]) -> float:
+    return k["density"] * 4.0 / 3.0 * math.pi * (k["radius_mm"] * 1e-3) ** 3
 
 
 @lru_cache(maxsize=64)
@@ -270,7 +311,22 @@ def _materials(model: BenchModel):
                               p[f"{name}.rolling_friction"], float(coh.get(name, 0.0)))
 
     nn, ns = pair("nut-nut"), pair("nut-steel")
-    return p, [nut, steel], {("nut", "nut"): nn, ("nut", "steel"): ns, ("steel", "steel"): ns}
+    mats = [nut, steel]
+    pairs = {("nut", "nut"): nn, ("nut", "steel"): ns, ("steel", "steel"): ns}
+    k = kernel_settings(model)
+    if k is not None:
+        # "shell": a nut with a kernel inside, its density lowered so the pair keeps the
+        # nut's mass; "kernel": the inner sphere, the nut's elastic properties
+        rho = p["nut.density"] - _kernel_mass(k) / model.template().volume
+        if rho < 0.1 * p["nut.density"]:
+            raise ParameterError("kernel.density", "the kernel outweighs the nut")
+        mats += [Material("shell", rho, nut.poisson_ratio, nut.shear_modulus),
+                 Material("kernel", k["density"], nut.poisson_ratio, nut.shear_modulus)]
+        inner = PairProperties(k["restitution"], k["friction"], 0.0)
+        pairs.update({("shell", "nut"): nn, ("shell", "steel"): ns, ("shell", "shell"): nn,
+                      ("kernel", "shell"): inner, ("kernel", "nut"): inner,
+                      ("kernel", "steel"): inner, ("kernel", "kernel"): inner})
+    return p, mats, pairs
 
 
 def _simulation(model: BenchModel, r_min: float, gravity=(0.0, 0.0, -G),
@@ -281,6 +337,16 @@ def _simulation(model: BenchModel, r_min: float, gravity=(0.0, 0.0, -G),
     fraction = check_time_step_fraction(float(model.proto("time_step_fraction")))
     dt = fraction * rayleigh_time_step(r_min, p["nut.density"], p["nut.shear_modulus"],
                                        p["nut.poisson_ratio"])
+    k = kernel_settings(model)
+    if k is not None:
+        shell = next(m for m in mats if m.name == "shell")
+        r, rc = k["radius_mm"] * 1e-3, (k["radius_mm"] + k["gap_mm"]) * 1e-3
+        m_k = _kernel_mass(k)
+        m_s = shell.density * model.template().volume
+        e_star = 1.0 / (2.0 * (1.0 - shell.poisson_ratio**2)
+                        / (2.0 * shell.shear_modulus * (1.0 + shell.poisson_ratio)))
+        t_c = hertz_contact_time(m_k * m_s / (m_k + m_s), r * rc / (rc - r), e_star, 2.0)
+        dt = min(dt, t_c / KERNEL_STEPS_PER_CONTACT)
     if frame_period is not None:
         dt = frame_period / math.ceil(frame_period / dt)
     spec = ModelSpec.from_mapping(dict(model.model))
@@ -426,7 +492,18 @@ def _one_drop(model: BenchModel, plate: str, rng: np.random.Generator,
         xy = (float(rng.uniform(-0.5, 0.5) * _extent(base_tpl, 0)),
               float(rng.uniform(-0.5, 0.5) * _extent(base_tpl, 1)))
     z0 = top + height + _lowest_offset(tpl, q)
-    body = sim.add_body(tpl, "nut", (xy[0], xy[1], z0), q)
+    body = _add_nut(sim, model, tpl, (xy[0], xy[1], z0), q)
+    # the nut's own momentum (shell and kernel): the kernel's rattle is internal, so only
+    # the plate changes it; the camera films the shell
+    parts = np.flatnonzero(sim.b_state[: sim.nb] != 0)
+    parts = parts[parts >= body]
+    masses = sim.b_mass[parts]
+
+    def vz_nut() -> float:
+        if parts.size == 1:
+            return float(sim.b_vel[body, 2])
+        return float(masses @ sim.b_vel[parts, 2] / masses.sum())
+
     steps_per_frame = int(round(frame / sim.dt))
     # free fall to a few frames above the plate in one go (nothing but gravity acts)
     t_fall = math.sqrt(2.0 * height / G)
@@ -440,9 +517,9 @@ def _one_drop(model: BenchModel, plate: str, rng: np.random.Generator,
         # step through one frame, watching for contact forces: in free flight leapfrog
         # changes v_z by exactly -g dt, anything else is a contact
         for _ in range(steps_per_frame):
-            vz = float(sim.b_vel[body, 2])
+            vz = vz_nut()
             sim.run(1)
-            touching = abs(float(sim.b_vel[body, 2]) - (vz - G * sim.dt)) > 1e-7
+            touching = abs(vz_nut() - (vz - G * sim.dt)) > 1e-7
             if touching and (not periods or periods[-1][1] >= 0):
                 periods.append([sim.time - sim.dt, -1.0])
             elif not touching and periods and periods[-1][1] < 0:
@@ -556,13 +633,27 @@ def _extent_body(sim: Simulation, body: int) -> float:
     return float(np.max(sp[:, 2] + sr) - np.min(sp[:, 2] - sr))
 
 
+def _add_nut(sim: Simulation, model: BenchModel, tpl: ClumpTemplate, pos, q) -> int:
+    """One free test nut; with the model's kernel inside it (at the cavity's centre, the
+    clump's centre of mass) when it has one."""
+    k = kernel_settings(model)
+    if k is None:
+        return sim.add_body(tpl, "nut", pos, q)
+    body = sim.add_body(tpl, "shell", pos, q)
+    r = k["radius_mm"] * 1e-3
+    sim.add_kernel(body, r, "kernel", r + k["gap_mm"] * 1e-3)
+    return body
+
+
 def _place_on_plate(sim: Simulation, tpl: ClumpTemplate, q: np.ndarray, top: float,
-                    xy=(0.0, 0.0), drop: float = 0.0) -> int:
+                    xy=(0.0, 0.0), drop: float = 0.0, model: BenchModel | None = None) -> int:
     """Put a specimen on the plate (just touching, or ``drop`` m above) and let it settle."""
     z = top + _lowest_offset(tpl, q) + drop
     if drop == 0.0:
         # start at the static Hertz overlap of the lowest sphere, so it rests at once
         z -= 1e-6
+    if model is not None:  # a single nut: with the model's kernel, if any
+        return _add_nut(sim, model, tpl, (xy[0], xy[1], z), q)
     return sim.add_body(tpl, "nut", (xy[0], xy[1], z), q)
 
 
@@ -631,11 +722,11 @@ def roll_test(model: BenchModel, plate: str = "steel", n: int = 5, seed: int = 0
         q = _quat_mul(_yaw(math.radians(float(rng.uniform(-5.0, 5.0)))), q_base)
         if plate == "steel":
             sim.add_plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), "steel")
-            body = _place_on_plate(sim, nut, q, 0.0)
+            body = _place_on_plate(sim, nut, q, 0.0, model=model)
         else:
             top = _add_nut_plate(sim, base, 0.04, 0.035)
             xy = tuple(rng.uniform(-0.5, 0.5, 2) * (_extent(base, 0), _extent(base, 1)))
-            body = _place_on_plate(sim, nut, q, top, xy, drop=0.001)
+            body = _place_on_plate(sim, nut, q, top, xy, drop=0.001, model=model)
         _settle(sim, body, float(model.proto("settle_time_s")))
         angle, info = _tilt_until_motion(sim, body, model)
         if math.isfinite(angle):
