@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from engine.dem.materials import Material, PairProperties
-from engine.dem.simulation import SleepSettings, Simulation, hertz_contact_time
+from engine.dem.simulation import Simulation, SleepSettings, hertz_contact_time
 from engine.dem.templates import NUT_TEMPLATE, make_template
 from engine.params import ParameterError
 
