@@ -23,7 +23,7 @@ Simulators (``--simulator``):
   Gaussian noise of sd 0.45 deg, the scatter of the study's five EDEM centre points (pure
   error 0.76 on 4 df: sd 0.44). The other parameters have no effect in it.
 
-rsm is the study's recipe as ``service/workflow.py`` drives it, with the same defaults:
+rsm is the study's recipe as ``service/domain/stages.py`` drives it, with the same defaults:
 Plackett-Burman 12 over the eight screening factors, the three largest significant effects
 (padded by |effect|), a 6-step steepest ascent centred on the design centre, a Box-Behnken of
 17 runs on the step nearest the target, the quadratic model reduced backwards (alpha 0.05),
@@ -74,7 +74,7 @@ from engine.doe.study_data import (  # noqa: E402
 from engine.params import STUDY_MEASURED  # noqa: E402
 
 Simulator = Callable[[Mapping[str, float], int], float]
-SEED_STRIDE = 1000  # as service/workflow.py: stage i's runs use seeds seed + i*1000 + run - 1
+SEED_STRIDE = 1000  # as service/domain/stages.py: stage i's runs use seeds seed + i*1000 + run - 1
 BAYES_FACTORS = [
     Factor("nut-nut.static_friction", 0.4, 0.9),
     Factor("nut-nut.rolling_friction", 0.3, 0.8),

@@ -10,6 +10,9 @@
 Responses are parsed into the service's pydantic schemas; engine results into
 :class:`engine.result.StackingResult`. HTTP errors raise :class:`ApiError` with the server's
 detail (for a 422: the field and its allowed range).
+
+Why this module is long: one typed method per endpoint of the API, each a thin wrapper;
+split by resource, one SDK object would be scattered over modules.
 """
 
 from __future__ import annotations
@@ -24,8 +27,8 @@ import httpx
 from pydantic import BaseModel
 
 from engine.result import StackingResult
-from service import schemas as s
-from service import study_schemas as ss
+from service.schemas import core as s
+from service.schemas import study as ss
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -395,7 +398,7 @@ class Client:
     def bayes_calibration(self, calibration_id: int) -> Any:
         """A ``method: bayes`` calibration's ask/tell object (``engine.calib``) rebuilt from its
         stored runs: the same surrogate as the server's, for plots or further questions."""
-        from service import bayes_workflow as bw
+        from service.domain import bayes_workflow as bw
 
         cal = self.get_calibration(calibration_id)
         req = ss.CalibrationCreate(**cal.request)

@@ -7,6 +7,7 @@ the environment by passing keyword arguments to :func:`get_settings`.
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 from typing import Any
 
@@ -91,3 +92,24 @@ def get_settings(**overrides: Any) -> Settings:
     """Settings from the environment, with non-None keyword overrides (command-line flags)."""
     given = {k: v for k, v in overrides.items() if v is not None}
     return Settings(**given)
+
+
+# -- command-line flags (every flag has a DEMCAL_* twin; a flag given wins) ------------------
+def add_store_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags every process that opens the store takes (``DEMCAL_*`` twins)."""
+    p.add_argument("--db", dest="db_path", help="SQLite file (DEMCAL_DB_PATH; demcal.sqlite)")
+    p.add_argument("--data-dir", dest="data_dir", help="result files (DEMCAL_DATA_DIR)")
+    p.add_argument("--lease-seconds", type=float, help="job lease (DEMCAL_LEASE_SECONDS; 60)")
+    p.add_argument("--heartbeat-seconds", type=float,
+                   help="lease renewal interval (DEMCAL_HEARTBEAT_SECONDS; lease/3)")
+    p.add_argument("--max-attempts", type=int, help="tries per job (DEMCAL_MAX_ATTEMPTS; 3)")
+    p.add_argument("--log-level", help="debug, info, warning (DEMCAL_LOG_LEVEL)")
+
+
+_SETTING_FLAGS = ("db_path", "data_dir", "lease_seconds", "heartbeat_seconds", "max_attempts",
+                  "log_level", "poll_seconds", "warm_up", "host", "port", "workers")
+
+
+def settings_from_args(args: argparse.Namespace) -> Settings:
+    """Settings from the environment with the flags that were given on top."""
+    return get_settings(**{k: getattr(args, k, None) for k in _SETTING_FLAGS})

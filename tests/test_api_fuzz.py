@@ -33,8 +33,8 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis.errors import Unsatisfiable  # noqa: E402
 from schemathesis import GenerationMode, checks  # noqa: E402
 
-from service.app import create_app  # noqa: E402
 from service.config import Settings  # noqa: E402
+from service.http.app import create_app  # noqa: E402
 
 TOKEN = {"Authorization": "Bearer fuzz-token"}
 CHECKS = [checks.not_a_server_error, checks.status_code_conformance,
@@ -165,3 +165,13 @@ def test_the_schema_carries_every_rule_json_schema_can(app) -> None:  # type: ig
     assert cap["minimum"] == 3
     assert "low must be" in schemas["FactorIn"]["description"]
     assert "needs at least one" in schemas["StudyCreate"]["properties"]["factors"]["description"]
+    from engine.dem.materials import MODEL_CHOICES
+    from engine.scenes.presets import SETTING_RANGES
+
+    overrides = schemas["StackingOverrides"]["properties"]  # the engine's ranges, each shown
+    for name, allowed in SETTING_RANGES.items():
+        shown = next(s for s in overrides[name]["anyOf"] if s.get("type") != "null")
+        assert shown["maximum"] == allowed.high, name
+        assert shown["exclusiveMinimum" if allowed.low_open else "minimum"] == allowed.low, name
+    slots = schemas["SimulationCreate"]["properties"]["model"]["anyOf"][0]["properties"]
+    assert {s: tuple(slots[s]["enum"]) for s in MODEL_CHOICES} == MODEL_CHOICES

@@ -15,12 +15,13 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from service import queue, workflow
-from service.app import create_app
-from service.calibrate_cmd import calibration_body, scene_overrides, write_report
 from service.cli import build_parser
+from service.cli.calibrate import calibration_body, scene_overrides, write_report
 from service.client import ApiError, Client
 from service.config import Settings
+from service.domain import workflow
+from service.http.app import create_app
+from service.store import queue
 
 
 def stand_in_angle(p: dict[str, float], seed: int) -> float:

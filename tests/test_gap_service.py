@@ -9,10 +9,10 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from service.app import create_app
 from service.cli import main
 from service.client import ApiError, Client
 from service.config import Settings
+from service.http.app import create_app
 
 
 @pytest.fixture

@@ -121,3 +121,25 @@ def test_the_light_vocabulary_matches_the_measurement():
     from engine.scenes.presets import FLANK_REFERENCES
 
     assert FLANK_REFERENCES == MEASURED
+
+
+def test_the_service_overrides_carry_the_engines_ranges() -> None:
+    """One source: every numeric setting has its range in the engine's table, and the service's
+    override schema shows exactly that range (minimum / maximum) in the OpenAPI."""
+    from dataclasses import fields
+
+    from engine.scenes.presets import SETTING_CHOICES, SETTING_RANGES, StackingSettings
+    from service.schemas.core import StackingOverrides
+
+    numeric = {f.name for f in fields(StackingSettings) if f.type in ("int", "float")}
+    assert numeric == set(SETTING_RANGES)
+    assert set(SETTING_CHOICES) | {"template"} == {
+        f.name for f in fields(StackingSettings) if f.type == "str"}
+    props = StackingOverrides.model_json_schema()["properties"]
+    for name, allowed in SETTING_RANGES.items():
+        shown = next(s for s in props[name]["anyOf"] if s.get("type") != "null")
+        low_key = "exclusiveMinimum" if allowed.low_open else "minimum"
+        assert (shown[low_key], shown["maximum"]) == (allowed.low, allowed.high), name
+    for name, choices in SETTING_CHOICES.items():
+        shown = next(s for s in props[name]["anyOf"] if s.get("type") != "null")
+        assert tuple(shown["enum"]) == choices, name

@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 from sqlalchemy import func, select, update
 
-from service import queue
-from service.db import Database
-from service.models import Job, JobEvent, Result
+from service.store import queue
+from service.store.db import Database
+from service.store.models import Job, JobEvent, Result
 
 
 @pytest.fixture

@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 from sqlalchemy import func, select
 
-from service.db import Database
-from service.models import Job, JobEvent, Result, Simulation
+from service.store.db import Database
+from service.store.models import Job, JobEvent, Result, Simulation
 from service.testing import REPO_ROOT, ServerProcess, WorkerProcess, process_env
 
 FAST = {"lease_seconds": 3, "heartbeat_seconds": 0.5, "poll_seconds": 0.1, "warm_up": False,
@@ -186,7 +186,7 @@ def test_real_server_refuses_writes_without_the_token(tmp_path: Path, token: str
 
 def test_pool_backs_off_a_crashing_worker_and_stop_leaves_nothing(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from service import pool
+    from service.cli import pool
     from service.config import Settings
 
     monkeypatch.setattr(pool, "worker_command",

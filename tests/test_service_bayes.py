@@ -15,11 +15,12 @@ import pytest
 from fastapi.testclient import TestClient
 
 from engine.calib import BayesCalibration
-from service import queue, workflow
-from service.app import create_app
-from service.bayes_cmd import write_bayes_files
+from service.cli.bayes import write_bayes_files
 from service.client import Client
 from service.config import Settings
+from service.domain import workflow
+from service.http.app import create_app
+from service.store import queue
 from tests.test_service_workflow import TOKEN, synthetic_angle
 
 
@@ -74,12 +75,12 @@ def test_bayes_calibration_runs_end_to_end(env, tmp_path) -> None:  # type: igno
     (d,) = [d for d in decisions if d["stage"] == "bayes"]
     studies = [client.get(f"/v1/studies/{sid}").json() for sid in cal["studies"].values()]
     assert [st["design"] for st in studies] == ["table"] * len(studies)
-    from service.bayes_schemas import BayesMethodSettings
-    from service.bayes_workflow import rebuild, studies_of
-    from service.study_schemas import CalibrationCreate
+    from service.domain.bayes_workflow import rebuild, studies_of
+    from service.schemas.bayes import BayesMethodSettings
+    from service.schemas.study import CalibrationCreate
 
     with db.read_session() as session:
-        from service.models import Calibration
+        from service.store.models import Calibration
 
         row = session.get(Calibration, cal["id"])
         calib = rebuild(session, CalibrationCreate(**row.request), studies_of(session, row))
@@ -157,8 +158,8 @@ def test_bayes_requests_are_checked_before_anything_is_stored(env) -> None:  # t
 def test_calibrate_command_flags_make_a_bayes_request() -> None:
     import argparse
 
-    from service.calibrate_cmd import add_calibrate_arguments, calibration_body
-    from service.study_schemas import CalibrationCreate
+    from service.cli.calibrate import add_calibrate_arguments, calibration_body
+    from service.schemas.study import CalibrationCreate
 
     p = argparse.ArgumentParser()
     add_calibrate_arguments(p)

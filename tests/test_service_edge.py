@@ -24,10 +24,10 @@ from db_scan import non_finite_cells
 from fastapi.testclient import TestClient
 from sqlalchemy import event, func, select
 
-from service import queue
-from service.app import create_app
 from service.config import Settings
-from service.models import Job, JobEvent, Result, Simulation, WorkerRecord, now
+from service.http.app import create_app
+from service.store import queue
+from service.store.models import Job, JobEvent, Result, Simulation, WorkerRecord, now
 from service.testing import REPO_ROOT, process_env
 
 TOKEN = {"Authorization": "Bearer tok"}
@@ -329,7 +329,7 @@ def test_a_full_database_is_a_503_and_health_says_so(api: TestClient) -> None:
 
 def test_coordinator_and_worker_back_off_quietly(api: TestClient,
                                                  caplog: pytest.LogCaptureFixture) -> None:
-    from service.coordinator import Coordinator
+    from service.domain.coordinator import Coordinator
     from worker.runner import Worker
 
     settings = api.app.state.settings  # type: ignore[attr-defined]
@@ -454,8 +454,8 @@ def test_listing_simulations_takes_a_fixed_number_of_queries(api: TestClient) ->
 def test_the_simulation_list_is_what_the_model_writes(api: TestClient) -> None:
     """The list is written straight from plain records (no pydantic on the way): it must be
     the page SimulationsPublic validates and writes, value for value, jobs in every state."""
-    from service.schemas import SimulationsPublic
-    from service.views import simulation_public
+    from service.domain.views import simulation_public
+    from service.schemas.core import SimulationsPublic
 
     for seed in range(4):
         api.post("/v1/simulations", headers=TOKEN, json={"seed": seed, "replicates": 3})
@@ -550,8 +550,8 @@ def test_vocabularies_match_the_engine() -> None:
 
     from engine.doe.plots import PLOT_KINDS
     from engine.scenes.stacking import StackingSettings
-    from service.schemas import StackingOverrides
-    from service.study_schemas import PlotKind
+    from service.schemas.core import StackingOverrides
+    from service.schemas.study import PlotKind
 
     assert set(get_args(PlotKind)) == set(PLOT_KINDS)
     assert set(StackingOverrides.model_fields) == {f.name for f in fields(StackingSettings)}

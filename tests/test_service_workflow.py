@@ -9,6 +9,7 @@ same workflow on real simulations is ``test_service_study.py``.
 
 from __future__ import annotations
 
+import dataclasses
 import random
 from collections.abc import Iterator
 from pathlib import Path
@@ -27,10 +28,11 @@ from engine.doe import (
 )
 from engine.doe.ascent import AscentPlan
 from engine.doe.confirm import confirm
-from service import queue, workflow
-from service.app import create_app
 from service.config import Settings
-from service.models import Calibration, Job, Study
+from service.domain import stages, workflow
+from service.http.app import create_app
+from service.store import queue
+from service.store.models import Calibration, Job, Study
 
 TOKEN = {"Authorization": "Bearer tok"}
 SIX_FACTORS = [("nut-nut.static_friction", 0.3, 0.8), ("nut-nut.rolling_friction", 0.1, 0.5),
@@ -202,13 +204,14 @@ def test_unexpected_error_fails_the_calibration_and_writes_no_stage(env, monkeyp
     cid = client.post("/v1/calibrations", json={"target": 39.59}, headers=TOKEN).json()["id"]
     drain(client)
 
-    def broken(session, cal, req, study):  # type: ignore[no-untyped-def]
-        session.add(Study(name="half-written", design="table", request={}, design_info={},
-                          base_parameters={}, preset="quick"))
-        session.flush()
+    def broken(ctx):  # type: ignore[no-untyped-def]
+        ctx.session.add(Study(name="half-written", design="table", request={}, design_info={},
+                              base_parameters={}, preset="quick"))
+        ctx.session.flush()
         raise RuntimeError("boom in the screening decision")
 
-    monkeypatch.setattr(workflow, "_screening_decision", broken)
+    screening = dataclasses.replace(stages.STAGE_TABLE["screening"], decide=broken)
+    monkeypatch.setitem(stages.STAGE_TABLE, "screening", screening)
     workflow.advance(client.app.state.db, settings, cid)  # type: ignore[attr-defined]
     cal = client.get(f"/v1/calibrations/{cid}").json()
     assert cal["status"] == "failed"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from service.commands import worker_main
+from worker.cli import worker_main
 
 if __name__ == "__main__":
     sys.exit(worker_main(sys.argv[1:]))

@@ -23,10 +23,10 @@ from typing import Any
 from sqlalchemy import select, update
 from sqlalchemy.exc import DatabaseError
 
-from service import queue
 from service.config import Settings
-from service.db import Database, is_storage_error, storage_reason
-from service.models import WorkerRecord, now
+from service.store import queue
+from service.store.db import Database, is_storage_error, storage_reason
+from service.store.models import WorkerRecord, now
 from worker.tasks import PermanentError, run_job
 
 log = logging.getLogger("demcal.worker")

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from service.queue import ClaimedJob
+from service.store.queue import ClaimedJob
 
 ProgressCallback = Callable[[dict[str, Any]], None]
 
@@ -57,7 +57,7 @@ def finite_json(value: Any) -> Any:
 
 @dataclass
 class Outcome:
-    """What a job produced, ready for :func:`service.queue.complete`."""
+    """What a job produced, ready for :func:`service.store.queue.complete`."""
 
     payload: dict[str, Any]
     angle_deg: float | None = None

@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from engine.doe.designs import _clean
 from engine.doe.errors import DoeError
 from engine.doe.factors import Factor
+from engine.doe.jsonsafe import tidy as _clean
 from engine.doe.model import FittedModel
 from engine.doe.screening import ScreeningResult
 from engine.params import DEFAULT_PARAMETERS, PARAMETER_SPECS, ParameterError, validate_parameters

@@ -1,4 +1,5 @@
-"""Run sheets as CSV: written for the runs (here or in EDEM), read back with responses filled.
+"""Run sheets as CSV: written for the runs (here or in EDEM), read back with responses filled
+(the writer is ``engine.doe.csvwrite``, re-exported here).
 
 Format (plain CSV, opens in a spreadsheet; lines starting with ``#`` carry the metadata)::
 
@@ -18,7 +19,6 @@ named response is a factor, and its low/high are the column's minimum/maximum.
 from __future__ import annotations
 
 import csv
-import io
 import json
 import math
 from collections.abc import Sequence
@@ -27,58 +27,11 @@ from typing import Any
 
 import numpy as np
 
-from engine.doe.designs import Design, _clean, plackett_burman_matrix
+from engine.doe.csvwrite import _META_COLUMNS, design_csv_text, write_design_csv
+from engine.doe.designs import Design, plackett_burman_matrix
 from engine.doe.errors import DoeError
-from engine.doe.factors import Factor, coded_matrix, factor_label
-from engine.doe.jsonsafe import json_safe
+from engine.doe.factors import Factor, coded_matrix
 from engine.params import file_error_reason
-
-_MAGIC = "# demcal design v1"
-_META_COLUMNS = ("run", "std", "type")
-
-
-def design_csv_text(design: Design, responses: Sequence[str] = ("angle",)) -> str:
-    """The CSV text of :func:`write_design_csv`."""
-    buf = io.StringIO()
-    buf.write(_MAGIC + "\n")
-    buf.write(f"# kind: {design.kind}\n")
-    for j, f in enumerate(design.factors):
-        buf.write(f"# factor: {factor_label(j)} {f.name} low={f.low!r} high={f.high!r}\n")
-    for name, value in design.fixed.items():
-        buf.write(f"# fixed: {name}={value!r}\n")
-    buf.write("# info: " + json.dumps(json_safe(design.info), sort_keys=True) + "\n")
-    cols = list(dict.fromkeys([*design.responses, *responses]))
-    for name in cols:
-        if name in design.factor_names or name in _META_COLUMNS:
-            raise DoeError(name, "a response column may not reuse a factor or meta column name")
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow([*_META_COLUMNS, *design.factor_names, *cols])
-    nat = design.natural
-    for i in range(design.n_runs):
-        values = []
-        for name in cols:
-            v = design.responses.get(name)
-            values.append("" if v is None or not np.isfinite(v[i]) else repr(float(v[i])))
-        writer.writerow(
-            [
-                int(design.run_order[i]),
-                int(design.std_order[i]),
-                design.point_types[i],
-                *[repr(_clean(x)) for x in nat[i]],
-                *values,
-            ]
-        )
-    return buf.getvalue()
-
-
-def write_design_csv(
-    design: Design, path: str | Path, responses: Sequence[str] = ("angle",)
-) -> Path:
-    """Write ``design`` as a run sheet with empty response column(s) ``responses``."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(design_csv_text(design, responses), encoding="utf-8")
-    return p
 
 
 def _number(text: str, column: str, row: int) -> float:
@@ -246,3 +199,6 @@ def _parse_factor_line(value: str) -> Factor:
         return Factor(name, float(kv["low"]), float(kv["high"]))
     except (KeyError, IndexError, ValueError):
         raise DoeError("factor", f"bad metadata line 'factor: {value}'") from None
+
+
+__all__ = ["design_csv_text", "read_design_csv", "write_design_csv"]

@@ -14,6 +14,10 @@ Constructors (all return :class:`Design`, rows in run order):
 Every constructor takes ``replicates`` (copies of the whole design, centre points included),
 ``seed`` (``None`` keeps the standard order; an integer randomises the run order, reproducibly)
 and ``fixed`` (values of the parameters that are not factors; the engine defaults fill the rest).
+
+Why this module is long: every constructor returns the one :class:`Design` record and
+shares its helpers (coding, run order, point types, fixed values); apart, each would reach
+into the others' internals.
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ from engine.doe.factors import (
     require_engine_names,
 )
 from engine.doe.jsonsafe import json_safe
+from engine.doe.jsonsafe import tidy as _clean
 from engine.params import (
     DEFAULT_PARAMETERS,
     PARAMETER_SPECS,
@@ -224,7 +229,7 @@ class Design:
 
     def write_csv(self, path: str | Path, responses: Sequence[str] = ("angle",)) -> Path:
         """Write the run sheet (natural units, run order) with response column(s) to fill."""
-        from engine.doe.csvio import write_design_csv
+        from engine.doe.csvwrite import write_design_csv
 
         return write_design_csv(self, path, responses=responses)
 
@@ -237,13 +242,6 @@ class Design:
 
 # ---------------------------------------------------------------------------------------------
 # helpers
-
-
-def _clean(x: float) -> float:
-    """Round away binary noise (0.30000000000000004 -> 0.3) keeping 12 significant digits."""
-    return float(f"{float(x):.12g}")
-
-
 
 
 def _point_type(row: NDArray[np.float64]) -> str:

@@ -1,4 +1,5 @@
-"""Strict-JSON form of the statistics' records: numpy to Python, NaN and inf to None."""
+"""Strict-JSON form of the statistics' records: numpy to Python, NaN and inf to None; numbers
+without binary noise (:func:`tidy`)."""
 
 from __future__ import annotations
 
@@ -23,3 +24,8 @@ def json_safe(obj: Any) -> Any:
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     return obj
+
+
+def tidy(x: float) -> float:
+    """Round away binary noise (0.30000000000000004 -> 0.3) keeping 12 significant digits."""
+    return float(f"{float(x):.12g}")

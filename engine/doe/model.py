@@ -21,6 +21,9 @@ Montgomery & Anderson-Cook, *Response Surface Methodology*, 4th ed., ch. 2; Desi
   from the centred model matrix (Montgomery section 10.9).
 - intervals at x0: ``yhat0 +- t s sqrt(h0)`` (mean response) and for the mean of m new runs
   ``yhat0 +- t s sqrt(1/m + h0)``, ``h0 = x0'(X'X)^-1 x0`` (Montgomery eq. 10.41-10.42).
+
+Why this module is long: the fit, both ANOVA forms, lack of fit, the fit statistics and the
+equations all read one :class:`FittedModel`'s matrices: one record and its statistics.
 """
 
 from __future__ import annotations

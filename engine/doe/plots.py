@@ -5,6 +5,9 @@ workers, the service and tests.
 Each plot has a builder ``<name>_figure(...) -> Figure`` and a writer ``<name>(..., path)``
 returning the PNG's :class:`Path`; :func:`plot_figure` / :func:`plot_png` pick a plot by kind
 name (:data:`PLOT_KINDS`) for the service.
+
+Why this module is long: one short builder per plot kind (a dozen), dispatched from one
+table (``PLOT_KINDS``).
 """
 
 from __future__ import annotations

@@ -15,6 +15,9 @@ gravity g (sin theta, 0, -cos theta) tilts at the protocol's rate): the same mec
 rotating plate for a body at rest on it, without moving walls. Downhill is +x.
 
 SI inside; ``BenchModel.template_mm`` is in mm because clump tables are typed that way.
+
+Why this module is long: three bench tests, each its lab protocol and its measurement, over
+one shared scene builder; the protocols are short but many.
 """
 
 from __future__ import annotations

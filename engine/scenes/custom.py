@@ -27,6 +27,9 @@ Time integration note: the engine's leapfrog is kick-then-drift, v += a dt; x +=
 input velocity acts as v(-dt/2) and a body falling from rest is at z0 - g t^2/2 - g t dt/2 after
 time t (the O(dt) offset is the half-step); reported velocities are the half-step velocities
 v(t - dt/2).
+
+Why this module is long: the scene schema (every field with its range) and the builder that
+reads it are one contract; split, a field and its use would live apart.
 """
 
 from __future__ import annotations

@@ -98,45 +98,85 @@ class StackingSettings:
             value = getattr(self, f.name)
             if isinstance(value, float) and not math.isfinite(value):
                 raise ParameterError(f"settings.{f.name}", "must be a finite number")
-        need("fill_protocol", self.fill_protocol in FILL_PROTOCOLS,
-             "{" + ", ".join(FILL_PROTOCOLS) + "}")
-        need("cylinder_diameter_mm", 30 <= self.cylinder_diameter_mm <= 1000, "[30, 1000] mm")
-        need("cylinder_height_mm", 20 <= self.cylinder_height_mm <= 1000, "[20, 1000] mm")
-        need("plate_radius_mm", self.cylinder_diameter_mm <= self.plate_radius_mm <= 5000,
-             "[cylinder diameter, 5000] mm")
-        need("lift_speed", 0.001 <= self.lift_speed <= 1.0, "[0.001, 1] m/s")
-        need("factory_rate", 1 <= self.factory_rate <= 10000, "[1, 10000] 1/s")
-        need("factory_interval", 0.001 <= self.factory_interval <= 1.0, "[0.001, 1] s")
-        need("factory_speed", 0 <= self.factory_speed <= 10, "[0, 10] m/s")
-        need("factory_gap_mm", 0 <= self.factory_gap_mm <= 1000, "[0, 1000] mm")
-        need("factory_depth_mm", 1 <= self.factory_depth_mm <= 1000, "[1, 1000] mm")
-        need("size_sd", 0 <= self.size_sd <= 0.2, "[0, 0.2]")
-        need("n_particles", 0 <= self.n_particles <= 5000, "[0, 5000]")
-        need("max_particles", 1 <= self.max_particles <= 5000, "[1, 5000]")
+        for name, choices in SETTING_CHOICES.items():
+            need(name, getattr(self, name) in choices, "{" + ", ".join(choices) + "}")
+        need("template", 1 <= len(self.template) <= MAX_TEMPLATE_CHARS,
+             f"1 to {MAX_TEMPLATE_CHARS} characters")
+        for name, allowed in SETTING_RANGES.items():
+            low = getattr(self, allowed.low_setting) if allowed.low_setting else allowed.low
+            need(name, allowed.holds(getattr(self, name), low), allowed.text())
         if self.fill_protocol == "overflow":
             need("n_particles", self.n_particles >= 1,
                  "[1, 5000] (the overflow protocol generates exactly n_particles)")
-        need("fill_margin_mm", 0 <= self.fill_margin_mm <= 100, "[0, 100] mm")
-        need("settle_speed", 1e-5 <= self.settle_speed <= 1.0, "[1e-5, 1] m/s")
-        need("landed_speed", 1e-5 <= self.landed_speed <= 1.0, "[1e-5, 1] m/s")
-        need("lift_clearance_mm", 0 <= self.lift_clearance_mm <= 100, "[0, 100] mm")
-        need("min_stage_time", 0 <= self.min_stage_time <= 10, "[0, 10] s")
-        need("sleep_speed", 0 <= self.sleep_speed <= 0.1, "[0, 0.1] m/s (0: no sleeping)")
-        need("sleep_time", 0.001 <= self.sleep_time <= 10, "[0.001, 10] s")
-        need("template", 1 <= len(self.template) <= MAX_TEMPLATE_CHARS,
-             f"1 to {MAX_TEMPLATE_CHARS} characters")
-        need("angle_method", self.angle_method in ANGLE_METHODS,
-             "{" + ", ".join(ANGLE_METHODS) + "}")
-        need("flank_from", self.flank_from in FLANK_REFERENCES,
-             "{" + ", ".join(FLANK_REFERENCES) + "}")
-        need("n_sectors", 8 <= self.n_sectors <= 72, "[8, 72]")
-        need("n_views", 4 <= self.n_views <= 72, "[4, 72]")
-        for cap in ("fill_cap", "settle_cap", "final_settle_cap"):
-            need(cap, 0.0 < getattr(self, cap) <= 60.0, "(0, 60] s")
-        lo, hi = TIME_STEP_FRACTION_RANGE
-        need("time_step_fraction", lo <= self.time_step_fraction <= hi,
-             f"[{lo}, {hi}] of the Rayleigh time step")
         return self
+
+
+@dataclass(frozen=True)
+class Range:
+    """The allowed values of a numeric setting: ``[low, high]`` (``(low, high]`` when
+    ``low_open``); ``low_setting`` names a setting whose value is the low end instead (a rule
+    across fields; ``low`` is then that setting's own lowest value)."""
+
+    low: float
+    high: float
+    unit: str = ""
+    low_open: bool = False
+    low_setting: str = ""
+    note: str = ""
+
+    def holds(self, value: float, low: float | None = None) -> bool:
+        low = self.low if low is None else low
+        return (low < value if self.low_open else low <= value) and value <= self.high
+
+    def text(self) -> str:
+        low = self.low_setting.removesuffix("_mm").replace("_", " ") or _number(self.low)
+        out = f"{'(' if self.low_open else '['}{low}, {_number(self.high)}]"
+        return " ".join(p for p in (out, self.unit, self.note) if p)
+
+
+def _number(x: float) -> str:
+    return f"{x:g}".replace("e-0", "e-")
+
+
+_SECONDS_CAP = Range(0, 60, "s", low_open=True)
+
+#: The one table of the numeric settings' ranges: the engine checks them (``validate``) and the
+#: service's request schema (``service.schemas.core.StackingOverrides``) is built from them, so
+#: that the OpenAPI shows each as minimum / maximum.
+SETTING_RANGES: dict[str, Range] = {
+    "cylinder_diameter_mm": Range(30, 1000, "mm"),
+    "cylinder_height_mm": Range(20, 1000, "mm"),
+    "plate_radius_mm": Range(30, 5000, "mm", low_setting="cylinder_diameter_mm"),
+    "lift_speed": Range(0.001, 1.0, "m/s"),
+    "factory_rate": Range(1, 10000, "1/s"),
+    "factory_interval": Range(0.001, 1.0, "s"),
+    "factory_speed": Range(0, 10, "m/s"),
+    "factory_gap_mm": Range(0, 500, "mm"),
+    "factory_depth_mm": Range(5, 1000, "mm"),
+    "size_sd": Range(0, 0.2),
+    "n_particles": Range(0, 5000),
+    "max_particles": Range(1, 5000),
+    "fill_margin_mm": Range(0, 100, "mm"),
+    "settle_speed": Range(1e-5, 1.0, "m/s"),
+    "landed_speed": Range(1e-5, 1.0, "m/s"),
+    "lift_clearance_mm": Range(0, 100, "mm"),
+    "min_stage_time": Range(0, 10, "s"),
+    "sleep_speed": Range(0, 0.1, "m/s", note="(0: no sleeping)"),
+    "sleep_time": Range(0.001, 10, "s"),
+    "n_sectors": Range(8, 72),
+    "n_views": Range(4, 72),
+    "fill_cap": _SECONDS_CAP,
+    "settle_cap": _SECONDS_CAP,
+    "final_settle_cap": _SECONDS_CAP,
+    "time_step_fraction": Range(*TIME_STEP_FRACTION_RANGE, "of the Rayleigh time step"),
+}
+
+#: The settings that take one of a few names (each a Literal above, for the schemas).
+SETTING_CHOICES: dict[str, tuple[str, ...]] = {
+    "fill_protocol": FILL_PROTOCOLS,
+    "angle_method": ANGLE_METHODS,
+    "flank_from": FLANK_REFERENCES,
+}
 
 
 PRESETS: dict[str, dict[str, object]] = {
