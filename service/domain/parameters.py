@@ -1,4 +1,5 @@
-"""Resolving parameter-set references ('name' or 'name@version') to full, validated values."""
+"""Parameter sets: stored as validated, versioned values; references ('name' or
+'name@version') resolved to full values."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from engine.params import DEFAULT_PARAMETERS, ParameterError, validate_parameters
-from service.domain.errors import InvalidInput, NotFound
+from service.domain.errors import Conflict, InvalidInput, NotFound
+from service.schemas.core import ParameterSetCreate
 from service.schemas.types import INT64_MAX
 from service.store.models import ParameterSet
 
@@ -53,3 +55,28 @@ def resolve(session: Session, ref: str | None, values: Mapping[str, float] | Non
     except ParameterError as exc:
         raise InvalidInput.from_parameter_error(exc, field) from None
     return label, validate_parameters({**base, **extra})
+
+
+def checked_values(body: ParameterSetCreate) -> dict[str, float]:
+    """The given values checked against the engine's names and ranges (422 naming the field)."""
+    try:
+        return validate_parameters(body.values, complete=False)
+    except ParameterError as exc:
+        raise InvalidInput.from_parameter_error(exc, "values") from None
+
+
+def create_set(session: Session, body: ParameterSetCreate,
+               given: Mapping[str, float]) -> ParameterSet:
+    """Store ``given`` on top of ``body.base`` (or the defaults) as the next version of
+    ``body.name``; built-in sets are read-only (409)."""
+    base = dict(get_set(session, body.base).values) if body.base else {}
+    values = validate_parameters({**base, **given})
+    last = session.scalar(select(ParameterSet).where(ParameterSet.name == body.name)
+                          .order_by(ParameterSet.version.desc()).limit(1))
+    if last is not None and last.builtin:
+        raise Conflict(f"parameter set {body.name!r} is built in and read-only")
+    row = ParameterSet(name=body.name, version=(last.version + 1) if last else 1,
+                       description=body.description, values=values, builtin=False)
+    session.add(row)
+    session.flush()
+    return row

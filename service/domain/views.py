@@ -58,6 +58,24 @@ def result_files(result: Result) -> list[str]:
     return sorted(p.name for p in d.iterdir() if p.is_file()) if d.is_dir() else []
 
 
+def pile_png(result: Result) -> Path:
+    """The pile PNG the engine wrote for a result (404 when there is none)."""
+    candidates: list[Path] = []
+    files = (result.payload or {}).get("files") or {}
+    for name in files.values() if isinstance(files, dict) else files:
+        p = Path(str(name))
+        if not p.is_absolute() and result.files_dir:
+            p = Path(result.files_dir) / p
+        if p.suffix.lower() == ".png":
+            candidates.append(p)
+    if result.files_dir and Path(result.files_dir).is_dir():
+        candidates += sorted(Path(result.files_dir).glob("*.png"))
+    for p in candidates:
+        if p.is_file():
+            return p
+    raise NotFound("pile PNG of result", result.id)
+
+
 def result_public(result: Result) -> ResultPublic:
     """A result as the API shows it: its files by name (no server path)."""
     out = ResultPublic.model_validate(result)

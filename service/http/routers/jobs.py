@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from fastapi import APIRouter, status
 from fastapi.responses import FileResponse
 from sqlalchemy import func, select
 
 from service.domain.errors import NotFound
-from service.domain.views import fetch, job_public, result_public
+from service.domain.views import fetch, job_public, pile_png, result_public
 from service.http.deps import DB, Auth, CurrentSettings, Limit, ReadSession, Skip
 from service.http.edge import Id
 from service.schemas.core import (
@@ -74,20 +72,8 @@ def get_job_result(job_id: Id, session: ReadSession) -> ResultPublic:
 
 def png_of(result: Result) -> FileResponse:
     """The pile PNG the engine wrote for a result."""
-    candidates: list[Path] = []
-    files = (result.payload or {}).get("files") or {}
-    for name in files.values() if isinstance(files, dict) else files:
-        p = Path(str(name))
-        if not p.is_absolute() and result.files_dir:
-            p = Path(result.files_dir) / p
-        if p.suffix.lower() == ".png":
-            candidates.append(p)
-    if result.files_dir and Path(result.files_dir).is_dir():
-        candidates += sorted(Path(result.files_dir).glob("*.png"))
-    for p in candidates:
-        if p.is_file():
-            return FileResponse(p, media_type="image/png", filename=f"pile-{result.id}.png")
-    raise NotFound("pile PNG of result", result.id)
+    return FileResponse(pile_png(result), media_type="image/png",
+                        filename=f"pile-{result.id}.png")
 
 
 @router.get("/jobs/{job_id}/pile.png", response_class=FileResponse,

@@ -7,9 +7,8 @@ from typing import Annotated
 from fastapi import APIRouter, Path, status
 from sqlalchemy import func, select
 
-from engine.params import PARAMETER_SPECS, ParameterError, validate_parameters
-from service.domain.errors import Conflict, InvalidInput
-from service.domain.parameters import get_set
+from engine.params import PARAMETER_SPECS
+from service.domain.parameters import checked_values, create_set, get_set
 from service.http.deps import DB, Auth, ReadSession
 from service.schemas.core import (
     NAME_PATTERN,
@@ -58,21 +57,9 @@ def create_parameter_set(body: ParameterSetCreate, db: DB) -> ParameterSetPublic
     Built-in sets are read-only. Unknown names and out-of-range values give a 422 naming the
     field and its allowed range; nothing is stored then.
     """
-    try:
-        given = validate_parameters(body.values, complete=False)
-    except ParameterError as exc:
-        raise InvalidInput.from_parameter_error(exc, "values") from None
+    given = checked_values(body)
     with db.write_session() as session:
-        base = dict(get_set(session, body.base).values) if body.base else {}
-        values = validate_parameters({**base, **given})
-        last = session.scalar(select(ParameterSet).where(ParameterSet.name == body.name)
-                              .order_by(ParameterSet.version.desc()).limit(1))
-        if last is not None and last.builtin:
-            raise Conflict(f"parameter set {body.name!r} is built in and read-only")
-        row = ParameterSet(name=body.name, version=(last.version + 1) if last else 1,
-                           description=body.description, values=values, builtin=False)
-        session.add(row)
-        session.flush()
+        row = create_set(session, body, given)
         return ParameterSetPublic.model_validate(row)
 
 

@@ -6,11 +6,8 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Request, Response, status
 from fastapi.responses import FileResponse
-from sqlalchemy import select
 
-from service.domain.errors import InvalidInput, NotFound
-from service.domain.parameters import resolve
-from service.domain.submit import replication_spec, resolve_model, submit_stacking
+from service.domain import simulations
 from service.domain.views import (
     SimulationPages,
     earlier_request,
@@ -24,6 +21,7 @@ from service.domain.views import (
 )
 from service.http.deps import DB, Auth, CurrentSettings, IdempotencyKey, Limit, ReadSession, Skip
 from service.http.edge import Id
+from service.http.routers.jobs import png_of
 from service.schemas.core import (
     ResultsPublic,
     SimulationCreate,
@@ -31,9 +29,10 @@ from service.schemas.core import (
     SimulationsPublic,
 )
 from service.store import queue
-from service.store.models import Job, Simulation
+from service.store.models import Simulation
 
 router = APIRouter(tags=["simulations"])
+
 
 @router.post("/simulations", response_model=SimulationPublic,
              status_code=status.HTTP_201_CREATED, dependencies=Auth,
@@ -46,28 +45,14 @@ def create_simulation(body: SimulationCreate, db: DB, settings: CurrentSettings,
     unless ``force``. With an ``Idempotency-Key`` header a repeated request returns the first
     one's simulation (200) instead of queueing again."""
     body_hash = queue.request_hash(body.model_dump(mode="json"))
-    resolve_model(body.model)  # 422 before anything is written
-    if body.target_se_deg is not None and body.replicates != 1:
-        raise InvalidInput("replicates", "give replicates or target_se_deg, not both",
-                           loc=("replicates",))
-    if body.max_replicates is not None and body.target_se_deg is None:
-        raise InvalidInput("max_replicates", "only with target_se_deg", loc=("max_replicates",))
-    replication = replication_spec(body.target_se_deg, body.max_replicates)
+    replication = simulations.checked_replication(body)  # 422 before anything is written
     with db.write_session() as session:
         earlier = earlier_request(session, Simulation, idempotency_key, body_hash)
         if earlier is not None:  # a replay: the first answer again
             response.status_code = status.HTTP_200_OK
             return simulation_public(session, earlier)
-        label, values = resolve(session, body.parameter_set, body.parameters)
-        sim = Simulation(parameter_set=label, parameters=values, preset=body.preset,
-                         replicates=body.replicates, seed=body.seed, force=body.force,
-                         idempotency_key=idempotency_key, request_hash=body_hash)
-        session.add(sim)
-        session.flush()
-        for i in range(body.replicates):
-            submit_stacking(session, settings, values, body.preset, body.seed + i,
-                            force=body.force, model=body.model, overrides=body.overrides,
-                            simulation_id=sim.id, replication=replication)
+        sim = simulations.create_simulation(session, settings, body, replication,
+                                            idempotency_key, body_hash)
         return simulation_public(session, sim)
 
 
@@ -102,8 +87,7 @@ def get_simulation(simulation_id: Id, session: ReadSession) -> SimulationPublic:
 def get_simulation_results(simulation_id: Id, session: ReadSession) -> ResultsPublic:
     """The engine's result record of each finished replicate, in seed order."""
     _get(session, simulation_id)
-    jobs = list(session.scalars(select(Job).where(Job.simulation_id == simulation_id)
-                                .order_by(Job.id)))
+    jobs = simulations.simulation_jobs(session, simulation_id)
     results = results_of(session, jobs)
     data = [result_public(results[j.id]) for j in jobs if j.id in results]
     return ResultsPublic(data=data, count=len(data))
@@ -115,16 +99,7 @@ def get_simulation_png(simulation_id: Id, session: ReadSession,
                        replicate: Annotated[int, Query(ge=0, le=99)] = 0) -> FileResponse:
     """Side view of the pile (with the fitted flank lines) of one finished replicate."""
     _get(session, simulation_id)
-    jobs = list(session.scalars(select(Job).where(Job.simulation_id == simulation_id)
-                                .order_by(Job.id)))
-    if not 0 <= replicate < len(jobs):
-        raise NotFound("replicate", replicate)
-    result = results_of(session, jobs).get(jobs[replicate].id)
-    if result is None:
-        raise NotFound("result of replicate", replicate)
-    from service.http.routers.jobs import png_of
-
-    return png_of(result)
+    return png_of(simulations.replicate_result(session, simulation_id, replicate))
 
 
 @router.post("/simulations/{simulation_id}/cancel", response_model=SimulationPublic,
@@ -133,6 +108,5 @@ def cancel_simulation(simulation_id: Id, db: DB) -> SimulationPublic:
     """Cancel the replicates not yet finished (running ones stop at their next report)."""
     with db.write_session() as session:
         sim = _get(session, simulation_id)
-        ids = list(session.scalars(select(Job.id).where(Job.simulation_id == simulation_id)))
-        queue.cancel(session, ids)
+        simulations.cancel_simulation(session, simulation_id)
         return simulation_public(session, sim)

@@ -5,49 +5,25 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, Query
-from sqlalchemy import func, select
 
-from engine import ENGINE_VERSION
-from service import __version__
+from service.domain import system
 from service.http.deps import DB, CurrentSettings, Operator, ReadSession
-from service.schemas.core import (
-    HealthPublic,
-    QueuePublic,
-    ThroughputPublic,
-    WorkerPublic,
-    WorkersPublic,
-)
-from service.store import queue
-from service.store.models import Job, WorkerRecord, now
+from service.schemas.core import HealthPublic, QueuePublic, ThroughputPublic, WorkersPublic
 
 router = APIRouter(tags=["system"])
-
-
-def _alive_after(settings: CurrentSettings) -> float:
-    # a worker is alive while its last beat is younger than three heartbeat intervals
-    return now() - 3.0 * settings.heartbeat_interval - 1.0
 
 
 @router.get("/health", response_model=HealthPublic)
 def get_health(session: ReadSession, db: DB, settings: CurrentSettings) -> HealthPublic:
     """Liveness and what this server is: versions, database file name and whether it takes
     writes (``degraded`` when it does not: disk full, read-only), auth on/off, live workers."""
-    alive = session.scalar(select(func.count()).select_from(WorkerRecord).where(
-        WorkerRecord.heartbeat_at >= _alive_after(settings), WorkerRecord.state != "stopped"))
-    writable, reason = db.writable()
-    return HealthPublic(status="ok" if writable else "degraded", version=__version__,
-                        engine_version=ENGINE_VERSION, database=db.path.name,
-                        database_writable=writable, database_error=reason,
-                        auth=settings.token is not None, workers_alive=alive or 0)
+    return system.health(session, db, settings)
 
 
 @router.get("/queue", response_model=QueuePublic)
 def get_queue(session: ReadSession) -> QueuePublic:
     """How many jobs are in each status, and how long the oldest queued one has waited."""
-    d = queue.depth(session)
-    oldest = session.scalar(select(func.min(Job.created_at)).where(Job.status == "queued"))
-    return QueuePublic(depth=d, queued=d["queued"], running=d["running"],
-                       oldest_queued_at=oldest)  # type: ignore[arg-type]
+    return system.queue_state(session)
 
 
 @router.get("/workers", response_model=WorkersPublic)
@@ -56,23 +32,7 @@ def list_workers(session: ReadSession, settings: CurrentSettings, operator: Oper
     """Workers by their last heartbeat; ``alive`` when it is recent. A worker that stopped
     beating without stopping (killed, its machine gone) shows as ``lost``, holding no job.
     Host name and pid only to a request with the token (when the server sets one)."""
-    q = select(WorkerRecord)
-    if not include_stopped:
-        q = q.where(WorkerRecord.state != "stopped")
-    rows = session.scalars(q.order_by(WorkerRecord.started_at)).all()
-    cut = _alive_after(settings)
-    data = []
-    for w in rows:
-        alive = w.heartbeat_at >= cut
-        fields = {c: getattr(w, c) for c in (
-            "id", "hostname", "pid", "state", "current_job_id", "jobs_succeeded", "jobs_failed",
-            "engine_version", "started_at", "heartbeat_at")}
-        if not alive and w.state != "stopped":  # it stopped beating without saying so
-            fields.update(state="lost", current_job_id=None)
-        if not operator:
-            fields.update(hostname=None, pid=None)
-        data.append(WorkerPublic.model_validate({**fields, "alive": alive}))
-    return WorkersPublic(data=data, count=len(data))
+    return system.workers(session, settings, operator, include_stopped)
 
 
 @router.get("/throughput", response_model=ThroughputPublic)
@@ -81,18 +41,4 @@ def get_throughput(
     window_s: Annotated[float, Query(gt=0, le=3.2e7, description="seconds, up to a year")] = 3600.0,
 ) -> ThroughputPublic:
     """Jobs finished in the last ``window_s`` seconds, per hour, mean run and wait times."""
-    t0 = now() - window_s
-    rows = session.execute(
-        select(Job.status, Job.created_at, Job.started_at, Job.finished_at)
-        .where(Job.finished_at >= t0, Job.reused.is_(False))
-    ).all()
-    ok = [r for r in rows if r.status == "succeeded"]
-    runs = [r.finished_at - r.started_at for r in ok if r.started_at is not None]
-    waits = [r.started_at - r.created_at for r in rows if r.started_at is not None]
-    return ThroughputPublic(
-        window_s=window_s, jobs_finished=len(rows), jobs_succeeded=len(ok),
-        jobs_failed=sum(r.status == "failed" for r in rows),
-        jobs_per_hour=len(ok) * 3600.0 / window_s if window_s else 0.0,
-        mean_wall_s=sum(runs) / len(runs) if runs else None,
-        mean_queue_wait_s=sum(waits) / len(waits) if waits else None,
-    )
+    return system.throughput(session, window_s)
