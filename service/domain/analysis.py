@@ -20,7 +20,7 @@ from engine.doe.model import FittedModel, fit_model
 from engine.doe.optimise import TargetOptimum, optimise_to_target
 from engine.doe.reduce import reduce_backward
 from engine.doe.screening import ScreeningResult, screening_analysis
-from engine.doe.terms import model_terms, term_degree
+from engine.doe.terms import MODEL_ORDERS, model_terms, term_degree
 from service.domain.errors import InvalidInput
 from service.domain.parameters import get_set
 from service.domain.study_runs import design_with_response, path_plan, responses_or_409, run_rows
@@ -91,7 +91,7 @@ def checked_model(model: str, k: int, loc: tuple[str, ...] = ("model",), *, rows
 
 
 def _model_spec(model: str) -> str | list[str]:
-    named = {"mean", "linear", "2fi", "quadratic", "cubic"}
+    named = set(MODEL_ORDERS)
     if model.strip().lower() in named:
         return model.strip().lower()
     terms = [t.strip() for t in model.split(",") if t.strip()]
