@@ -136,6 +136,10 @@ class DiagnosisSettings:
     parameters: Sequence[str] | None = None  # contact parameters re-calibrated
     ridge: float = 0.05  # weight of the pull toward the given values (per FD step squared)
     n_verify: int = 2  # leading candidates that get the full re-calibration
+    # Gauss-Newton refinements of each verified candidate around its own point (effects are
+    # not linear in their magnitude); each costs 2 + len(parameters) simulations of the
+    # observations and is kept while the held-out error falls
+    n_refine: int = 2
     detect_chi2: float = 9.0  # held-out chi-square drop an effect must bring (3 sigma, 1 dof)
     seed: int = 0
     mc_draws: int = 300
@@ -212,7 +216,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         if e not in EFFECTS:
             raise ParameterError("effects", f"unknown effect {e!r}; known: "
                                  + ", ".join(EFFECTS))
-    n_steps = 3 + len(params) + len(effect_names) + settings.n_verify
+    n_steps = 3 + len(params) + len(effect_names) + settings.n_verify * (1 + 2 * settings.n_refine)
     done = [0]
 
     def tick(what: str) -> None:
@@ -367,40 +371,77 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         verified.append(cand)
         tick(f"full re-calibration with {eff.name}")
 
-    # the leading candidate's magnitude refined once: its signature re-taken as the secant
-    # from the simulation just made (effects are not linear in their magnitude), re-fitted and
-    # simulated again; kept when the held-out error does not grow
-    if verified and params is not None:
-        top = min(verified, key=lambda c: c["verified"]["held_out_rms"])
-        eff = EFFECTS[top["effect"]]
-        a = top["magnitude"]
-        if not eff.categorical and a > 0:
-            theta = top["verified"]["parameters"]
-            dth = np.array([theta[p] - given[p] for p in params])
-            sv = np.array([top["verified"]["simulated"][k] for k in keys])
-            S2 = (sv - s_given - (J @ dth if params else 0.0)) / a
-            S2_se = np.sqrt(se_given**2 * 2) / a
-            refit = _fit_candidate(eff, S2, S2_se, y, s_given, se_given, lab_se, J, w, ridge,
-                                   ic, ih, params, settings, rng)
-            a2 = refit["magnitude"]
-            if abs(a2 - a) > 0.1 * a:
-                theta2 = clip_params(np.array([refit["parameter_change"][p] for p in params]))
+    # each verified candidate refined by Gauss-Newton steps around its own point: the
+    # sensitivities to the magnitude and to every re-calibrated parameter re-taken there by
+    # simulation (effects are not linear in their magnitude, and an effect changes how the
+    # observables answer the parameters: a rattling kernel caps a drop's rebound however
+    # elastic the shell), then the same fit (parameters on the calibration observables,
+    # magnitude on the held-out ones) solved in that local model and simulated; a step is
+    # kept while the held-out error falls, and taken only while the candidate's held-out
+    # residuals are not yet consistent with noise
+    for cand in verified if params else []:
+        eff = EFFECTS[cand["effect"]]
+        for _ in range(settings.n_refine if not eff.categorical else 0):
+            a = cand["magnitude"]
+            # only a model that fails its held-out observations is refined: one that already
+            # fits them to within noise (chi-square p > 0.05) would only be fitted to noise
+            n_h = int(ih.size)
+            if a <= 0 or _chi2_sf(n_h * cand["verified"]["held_out_rms"] ** 2, n_h) > 0.05:
+                break
+            theta = cand["verified"]["parameters"]
+            th = np.array([theta[p] for p in params])
+            m_here = model.updated(parameters=theta)
+            v0 = np.array([cand["verified"]["simulated"][k] for k in keys])
+            lo, hi = eff.bounds
+            h_a = 0.25 * a if a + 0.25 * a <= hi else -0.25 * a
+            va = evaluate(eff.apply(m_here, a + h_a), obs, settings, seed)
+            S_loc, S_loc_se = (_arr(va, keys, 0) - v0) / h_a, \
+                np.sqrt(_arr(va, keys, 1) ** 2 + se_given**2) / abs(h_a)
+            J_loc = np.zeros_like(J)
+            for j, p in enumerate(params):
+                h = steps[j]
+                lo_p, hi_p = PARAMETER_SPECS[p].low, PARAMETER_SPECS[p].high
+                h = h if lo_p <= th[j] + h <= hi_p else -h
+                vp = evaluate(eff.apply(model.updated(parameters={**theta, p: th[j] + h}), a),
+                              obs, settings, seed)
+                J_loc[:, j] = (_arr(vp, keys, 0) - v0) / h
+            tick(f"sensitivities with {eff.name}")
+            # the local model in the fit's terms: s(a', th') = s0' + a' S + J (th' - given)
+            s0_loc = v0 - a * S_loc - J_loc @ (th - np.array([given[p] for p in params]))
+            refit = _fit_candidate(eff, S_loc, S_loc_se, y, s0_loc, se_given, lab_se, J_loc,
+                                   w, ridge, ic, ih, params, settings, rng)
+            # the step, halved up to twice while it does not lower the held-out error (the
+            # local model holds only near the point)
+            d_a = refit["magnitude"] - a
+            d_th = np.array([refit["parameter_change"][p] for p in params]) - \
+                (th - np.array([given[p] for p in params]))
+            accepted = False
+            for frac in (1.0, 0.5, 0.25):
+                a2 = a + frac * d_a
+                theta2 = clip_params(th - np.array([given[p] for p in params]) + frac * d_th)
+                if a2 <= 0:
+                    continue
                 v = evaluate(eff.apply(model.updated(parameters=theta2), a2), obs, settings,
                              seed)
                 sv2, sev2 = _arr(v, keys, 0), _arr(v, keys, 1)
                 zv2 = (y - sv2) / np.sqrt(lab_se**2 + sev2**2)
-                if rms(zv2[ih]) <= top["verified"]["held_out_rms"]:
-                    top["refined_from"] = a
-                    top["magnitude"] = a2
-                    top["magnitude_sd"] = refit["magnitude_sd"]
-                    top["parameters"] = theta2
-                    top["verified"] = {
-                        "held_out_rms": rms(zv2[ih]), "calibration_rms": rms(zv2[ic]),
-                        "z": {k: float(zv2[i]) for k, i in idx.items()},
-                        "simulated": {k: float(sv2[i]) for k, i in idx.items()},
-                        "surrogate_error": {k: float(sv2[i] - sv[i]) for k, i in idx.items()},
-                        "parameters": theta2,
-                    }
+                if rms(zv2[ih]) < cand["verified"]["held_out_rms"]:
+                    accepted = True
+                    break
+            if not accepted:
+                break
+            cand.setdefault("refined_from", []).append(a)
+            cand["magnitude"] = a2
+            cand["magnitude_sd"] = refit["magnitude_sd"]
+            cand["parameters"] = theta2
+            cand["verified"] = {
+                "held_out_rms": rms(zv2[ih]), "calibration_rms": rms(zv2[ic]),
+                "z": {k: float(zv2[i]) for k, i in idx.items()},
+                "simulated": {k: float(sv2[i]) for k, i in idx.items()},
+                "surrogate_error": {k: float(sv2[i] - refit["predicted_vector"][i])
+                                    for k, i in idx.items()},
+                "parameters": theta2,
+            }
 
     base_rms = rms(z0[ih])
     n_h = int(ih.size)
