@@ -35,6 +35,10 @@ The object holds no simulator: :meth:`BayesCalibration.ask` returns the next set
 and :meth:`BayesCalibration.tell` records what they gave. ``ask`` is a pure function of the
 settings and the runs told so far, so a service can rebuild the object from stored runs at any
 time and get the same proposals.
+
+Why this module is longer than 500 lines: ``BayesCalibration`` is one method whose steps (the
+surrogate fit, the proposals, the stopping rule, the equivalent set) share its state; its
+records and ``run_calibration`` sit beside it.
 """
 
 from __future__ import annotations

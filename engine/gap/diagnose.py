@@ -29,6 +29,10 @@ Method (every number from the simulator; a linear surrogate only chooses where t
    (before / after) decides, and the surrogate error is the verified minus the predicted.
    "No unmodelled effect detected" when the baseline's held-out residuals are consistent with
    noise (chi-square p > 0.01) or no candidate beats the baseline by more than its noise.
+
+Why this module is longer than 500 lines: the diagnosis is one procedure (where, which, how
+far) over shared arrays (observations, Jacobian, weights); its steps are functions here,
+read in order.
 """
 
 from __future__ import annotations

@@ -67,6 +67,10 @@ records (``PileMeasurement``, ``AngleEstimate``, ``PileProfile``).
 
 Cost: a few vectorised passes per sector/bin offset and per view; about 0.02 s for a pile of
 2500 spheres (8 sectors, 8 views).
+
+Why this module is longer than 500 lines: the three angle methods (surface, silhouette,
+atan(2H/D)) share the pile membership, the base radius and the line fits, and
+``measure_pile`` runs them together; they read best side by side.
 """
 
 from __future__ import annotations
