@@ -429,7 +429,10 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                              seed)
                 sv2, sev2 = _arr(v, keys, 0), _arr(v, keys, 1)
                 zv2 = (y - sv2) / np.sqrt(lab_se**2 + sev2**2)
-                if rms(zv2[ih]) < cand["verified"]["held_out_rms"]:
+                # better on the held-out observations and still re-calibrated: the
+                # calibration observations fitted to within noise (or no worse than before)
+                cal_ok = rms(zv2[ic]) <= max(2.0, cand["verified"]["calibration_rms"])
+                if cal_ok and rms(zv2[ih]) < cand["verified"]["held_out_rms"]:
                     accepted = True
                     break
             if not accepted:
