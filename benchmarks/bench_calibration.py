@@ -3,19 +3,31 @@
     python benchmarks/bench_calibration.py                              # surrogate-bbd, 5 seeds
     python benchmarks/bench_calibration.py --simulator quick --seeds 1 --methods bayes
     python benchmarks/bench_calibration.py --json out.json              # the rows as JSON too
+    python benchmarks/bench_calibration.py --simulator quick --methods bayes --jsonl bayes.jsonl
+    python benchmarks/bench_calibration.py --report-only bayes.jsonl rsm.jsonl  # merge, print
+
+``--jsonl FILE`` appends each (method, seed) row as one JSON line the moment it finishes, so
+a long run killed part-way keeps its finished seeds, and methods or seeds (``--first-seed``)
+can run as separate processes; ``--report-only FILES`` prints the table and the summary from
+saved rows (``.jsonl`` or ``--json`` files). Each row records how it was made: simulator,
+target, procedure seed, engine version and git commit, for ``quick`` the preset, protocol,
+preset settings and contact model, and every simulation's run seed, parameters, response,
+CPU and wall seconds.
 
 Both methods run in-process on the same simulator and target, over ``--seeds`` procedure
 seeds (seed s: the simulator's run seeds start at ``1_000_000 * s``; rsm's stages and bayes's
 runs number their seeds from there, as the service does). Printed per method and seed:
 simulations used (confirmations included), the confirmation mean and its 95 % Student-t
-interval of the mean, whether that interval covers the target, wall time and, for the synthetic
-simulator, the true error (its noise-free mean at the returned point minus the target); then
-per method the median simulations and the success rate.
+interval of the mean, whether that interval covers the target, CPU time (this process's,
+GP fits included), wall time and, for the synthetic simulator, the true error (its noise-free
+mean at the returned point minus the target); then per method the median simulations and the
+success rate.
 
 Simulators (``--simulator``):
 
 - ``quick``: ``engine.api.run_stacking_angle`` on the quick preset, the study's measured
-  parameters for everything that is not a factor (about 5 s a run on one core);
+  parameters for everything that is not a factor (300 nuts generated, overflow protocol: about
+  25-30 s of CPU a run on one core);
 - ``surrogate-bbd``: a stated synthetic stand-in, the study's reduced Box-Behnken equation
   ``40.25 + 2.28 A + 0.57 B + 0.44 C + 0.62 A^2 - 0.73 B^2`` (A, B, C: nut-nut static friction,
   nut-nut rolling friction and nut-steel restitution coded on the study's Box-Behnken ranges
@@ -40,6 +52,7 @@ import argparse
 import json
 import math
 import statistics
+import subprocess
 import sys
 import time
 from collections.abc import Callable, Mapping
@@ -51,6 +64,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from engine import ENGINE_VERSION  # noqa: E402
 from engine.calib import (  # noqa: E402
     BayesCalibration,
     BayesSettings,
@@ -73,7 +87,8 @@ from engine.doe.study_data import (  # noqa: E402
 )
 from engine.params import STUDY_MEASURED  # noqa: E402
 
-Simulator = Callable[[Mapping[str, float], int], float]
+# a simulator returns the response and a record of how it was made (empty for the stand-in)
+Simulator = Callable[[Mapping[str, float], int], tuple[float, dict[str, Any]]]
 SEED_STRIDE = 1000  # as service/workflow.py: stage i's runs use seeds seed + i*1000 + run - 1
 BAYES_FACTORS = [
     Factor("nut-nut.static_friction", 0.4, 0.9),
@@ -88,28 +103,43 @@ def surrogate_bbd_mean(parameters: Mapping[str, float]) -> float:
     return 40.25 + 2.28 * a + 0.57 * b + 0.44 * c + 0.62 * a * a - 0.73 * b * b
 
 
-def surrogate_bbd(parameters: Mapping[str, float], seed: int) -> float:
+def surrogate_bbd(parameters: Mapping[str, float], seed: int) -> tuple[float, dict[str, Any]]:
     mean = surrogate_bbd_mean(parameters)
-    return float(mean + np.random.default_rng(seed).normal(0.0, BBD_NOISE_SD))
+    return float(mean + np.random.default_rng(seed).normal(0.0, BBD_NOISE_SD)), {}
 
 
-def quick(parameters: Mapping[str, float], seed: int) -> float:
+def quick(parameters: Mapping[str, float], seed: int) -> tuple[float, dict[str, Any]]:
     from engine.api import run_stacking_angle
 
-    return float(run_stacking_angle({**STUDY_MEASURED, **parameters}, preset="quick",
-                                    seed=seed).angle_deg)
+    r = run_stacking_angle({**STUDY_MEASURED, **parameters}, preset="quick", seed=seed)
+    return float(r.angle_deg), {"engine_version": r.engine_version, "preset": r.preset,
+                                "protocol": r.protocol, "preset_settings": r.preset_settings,
+                                "model_spec": r.model_spec}
 
 
 SIMULATORS: dict[str, Simulator] = {"surrogate-bbd": surrogate_bbd, "quick": quick}
 
 
 class Counter:
-    def __init__(self, sim: Simulator) -> None:
-        self.sim, self.n = sim, 0
+    """Counts the simulations and keeps each one's seed, parameters, response and times."""
+
+    def __init__(self, sim: Simulator, label: str = "") -> None:
+        self.sim, self.n, self.label = sim, 0, label
+        self.runs: list[dict[str, Any]] = []
+        self.made: dict[str, Any] = {}  # the simulator's record of the first run
 
     def __call__(self, parameters: Mapping[str, float], seed: int) -> float:
         self.n += 1
-        return self.sim(parameters, seed)
+        c0, t0 = time.process_time(), time.perf_counter()
+        y, made = self.sim(parameters, seed)
+        cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+        self.made = self.made or made
+        self.runs.append({"seed": seed, "parameters": {**STUDY_MEASURED, **parameters},
+                          "response": y, "cpu_s": cpu, "wall_s": wall})
+        if self.label:  # progress, for a long run's log
+            print(f"  {self.label} sim {self.n}: seed {seed}, {y:.3f}, cpu {cpu:.1f} s, "
+                  f"wall {wall:.1f} s", file=sys.stderr, flush=True)
+        return y
 
 
 # -- the study's recipe, in-process --------------------------------------------------------
@@ -176,55 +206,126 @@ def run_bayes(sim: Counter, target: float, seed: int, setup: str = "three") -> d
             "warnings": res.warnings}
 
 
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True,
+                              text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return ""
+
+
+HEADER = (f"{'method':<7}{'seed':>5}{'sims':>6}{'conf mean':>11}{'95 % interval':>22}"
+          f"{'covers':>8}{'cpu s':>9}{'wall s':>9}{'true err':>10}  point")
+
+
+def print_row(row: Mapping[str, Any]) -> None:
+    pt = ", ".join(f"{v:.3f}" for v in (row["point"] or {}).values())
+    print(f"{row['method']:<7}{row['seed']:>5}{row['simulations']:>6}{row['mean']:>11.3f}   "
+          f"[{row['low']:>7.3f}, {row['high']:>7.3f}]{'yes' if row['covers'] else 'no':>8}"
+          f"{row.get('cpu_s', math.nan):>9.1f}{row['wall_s']:>9.1f}{row['true_error']:>10.3f}"
+          f"  ({pt})", flush=True)
+    for w in row.get("warnings", []):
+        print(f"{'':12}warning: {w}")
+
+
+def print_summary(rows: list[dict[str, Any]], methods: list[str], target: float) -> None:
+    print()
+    for method in methods:
+        rs = [r for r in rows if r["method"] == method]
+        if not rs:
+            print(f"{method}: no finished seed")
+            continue
+        ok = sum(r["covers"] for r in rs)
+        print(f"{method}: median simulations {statistics.median(r['simulations'] for r in rs):g}"
+              f", confirmation interval covers the target in {ok}/{len(rs)}, median "
+              f"|mean - target| {statistics.median(abs(r['mean'] - target) for r in rs):.3f}"
+              f" deg, median interval width "
+              f"{statistics.median(r['high'] - r['low'] for r in rs):.3f} deg, "
+              f"total cpu {sum(r.get('cpu_s', math.nan) for r in rs):.1f} s, "
+              f"total wall {sum(r['wall_s'] for r in rs):.1f} s")
+
+
+def load_rows(paths: list[Path]) -> list[dict[str, Any]]:
+    rows: list[dict[str, Any]] = []
+    for path in paths:
+        text = path.read_text()
+        if path.suffix == ".jsonl":
+            rows += [json.loads(line) for line in text.splitlines() if line.strip()]
+        else:
+            rows += json.loads(text)
+    return rows
+
+
+def report(paths: list[Path]) -> int:
+    rows = load_rows(paths)
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    for key in ("simulator", "target"):
+        values = {r.get(key) for r in rows}
+        if len(values) > 1:
+            print(f"warning: the rows mix {key}s: {sorted(map(str, values))}")
+    target = rows[0]["target"] if rows else math.nan
+    print(f"simulator {rows[0].get('simulator') if rows else '?'}, target {target:g} deg, "
+          f"{len(rows)} rows from {', '.join(map(str, paths))}")
+    print(HEADER)
+    for row in sorted(rows, key=lambda r: (methods.index(r["method"]), r["seed"])):
+        print_row(row)
+    print_summary(rows, methods, target)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--simulator", choices=sorted(SIMULATORS), default="surrogate-bbd")
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="procedure seeds first-seed .. first-seed + seeds - 1")
     ap.add_argument("--methods", default="rsm,bayes")
     ap.add_argument("--target", type=float, default=STUDY_TARGET_ANGLE)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--jsonl", type=Path, default=None,
+                    help="append each (method, seed) row to this file as soon as it finishes")
+    ap.add_argument("--report-only", type=Path, nargs="+", default=None, metavar="FILE",
+                    help="run nothing: print the table and summary from saved rows")
     ap.add_argument("--bayes-factors", choices=sorted(BAYES_SETUPS), default="three",
                     help="bayes over the three significant factors, or all eight screening "
                          "factors (screening folded in)")
     args = ap.parse_args(argv)
+    if args.report_only:
+        return report(args.report_only)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    print(f"simulator {args.simulator}, target {args.target:g} deg, seeds 0..{args.seeds - 1}")
-    print(f"{'method':<7}{'seed':>5}{'sims':>6}{'conf mean':>11}{'95 % interval':>22}"
-          f"{'covers':>8}{'wall s':>9}{'true err':>10}  point")
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    commit = git_commit()
+    print(f"simulator {args.simulator}, target {args.target:g} deg, seeds "
+          f"{seeds[0]}..{seeds[-1]}")
+    print(HEADER)
     rows = []
     for method in methods:
-        for s in range(args.seeds):
-            sim = Counter(SIMULATORS[args.simulator])
-            t0 = time.perf_counter()
+        for s in seeds:
+            sim = Counter(SIMULATORS[args.simulator], label=f"{method} seed {s}")
+            c0, t0 = time.process_time(), time.perf_counter()
             if method == "rsm":
                 out = run_rsm(sim, args.target, 1_000_000 * s)
             else:
                 out = run_bayes(sim, args.target, 1_000_000 * s, args.bayes_factors)
-            wall = time.perf_counter() - t0
+            cpu, wall = time.process_time() - c0, time.perf_counter() - t0
             mean, sd, lo, hi = t_interval(out["angles"]) if out["angles"] else (math.nan,) * 4
             covers = bool(lo <= args.target <= hi)
             truth = math.nan  # known for the synthetic stand-in: its noise-free mean there
             if args.simulator == "surrogate-bbd" and out["point"]:
                 truth = surrogate_bbd_mean(out["point"]) - args.target
+            made = {"simulator": args.simulator, "target": args.target,
+                    "procedure_seed": 1_000_000 * s, "engine_version": ENGINE_VERSION,
+                    "git_commit": commit, "bayes_factors": args.bayes_factors,
+                    **sim.made, "runs": sim.runs}
             row = {"method": method, "seed": s, "simulations": sim.n, "mean": mean, "sd": sd,
-                   "low": lo, "high": hi, "covers": covers, "wall_s": wall,
-                   "true_error": truth, **out}
+                   "low": lo, "high": hi, "covers": covers, "cpu_s": cpu, "wall_s": wall,
+                   "true_error": truth, **out, **made}
             rows.append(row)
-            pt = ", ".join(f"{v:.3f}" for v in (out["point"] or {}).values())
-            print(f"{method:<7}{s:>5}{sim.n:>6}{mean:>11.3f}   [{lo:>7.3f}, {hi:>7.3f}]"
-                  f"{'yes' if covers else 'no':>8}{wall:>9.1f}{truth:>10.3f}  ({pt})", flush=True)
-            for w in out.get("warnings", []):
-                print(f"{'':12}warning: {w}")
-    print()
-    for method in methods:
-        rs = [r for r in rows if r["method"] == method]
-        ok = sum(r["covers"] for r in rs)
-        print(f"{method}: median simulations {statistics.median(r['simulations'] for r in rs):g}"
-              f", confirmation interval covers the target in {ok}/{len(rs)}, median "
-              f"|mean - target| {statistics.median(abs(r['mean'] - args.target) for r in rs):.3f}"
-              f" deg, median interval width "
-              f"{statistics.median(r['high'] - r['low'] for r in rs):.3f} deg, "
-              f"total wall {sum(r['wall_s'] for r in rs):.1f} s")
+            print_row(row)
+            if args.jsonl is not None:
+                with args.jsonl.open("a") as f:
+                    f.write(json.dumps(row, default=float) + "\n")
+    print_summary(rows, methods, args.target)
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=1, default=float))
     return 0
