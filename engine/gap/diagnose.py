@@ -309,6 +309,16 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         "held_out_rms_recalibrated": rms(z0[ih]),
     }
 
+    def verified_record(zv: np.ndarray, sv: np.ndarray, predicted: np.ndarray,
+                        theta: dict[str, float]) -> dict:
+        """A simulated candidate: its standardised residuals, simulated values, the error of
+        the surrogate that chose it, and its parameters."""
+        return {"held_out_rms": rms(zv[ih]), "calibration_rms": rms(zv[ic]),
+                "z": {k: float(zv[i]) for k, i in idx.items()},
+                "simulated": {k: float(sv[i]) for k, i in idx.items()},
+                "surrogate_error": {k: float(sv[i] - predicted[i]) for k, i in idx.items()},
+                "parameters": theta}
+
     # ---- 2. which: signatures at the point as given (the calibrated point)
     candidates = []
     rng = np.random.default_rng(seeded(seed, "mc"))
@@ -365,13 +375,8 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         v = evaluate(m_eff, obs, settings, seed)
         sv, sev = _arr(v, keys, 0), _arr(v, keys, 1)
         zv = (y - sv) / np.sqrt(lab_se**2 + sev**2)
-        cand["verified"] = {
-            "held_out_rms": rms(zv[ih]), "calibration_rms": rms(zv[ic]),
-            "z": {k: float(zv[i]) for k, i in idx.items()},
-            "simulated": {k: float(sv[i]) for k, i in idx.items()},
-            "surrogate_error": {k: float(sv[i] - cand["predicted"][k]) for k, i in idx.items()},
-            "parameters": theta,
-        }
+        cand["verified"] = verified_record(
+            zv, sv, np.array([cand["predicted"][k] for k in keys]), theta)
         verified.append(cand)
         tick(f"full re-calibration with {eff.name}")
 
@@ -441,14 +446,8 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
             cand["magnitude"] = a2
             cand["magnitude_sd"] = refit["magnitude_sd"]
             cand["parameters"] = theta2
-            cand["verified"] = {
-                "held_out_rms": rms(zv2[ih]), "calibration_rms": rms(zv2[ic]),
-                "z": {k: float(zv2[i]) for k, i in idx.items()},
-                "simulated": {k: float(sv2[i]) for k, i in idx.items()},
-                "surrogate_error": {k: float(sv2[i] - refit["predicted_vector"][i])
-                                    for k, i in idx.items()},
-                "parameters": theta2,
-            }
+            cand["verified"] = verified_record(zv2, sv2, np.array(refit["predicted_vector"]),
+                                               theta2)
 
     base_rms = rms(z0[ih])
     n_h = int(ih.size)

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from engine.dem.factory import CylinderRegion, Factory
-from engine.dem.materials import Material, ModelSpec, PairProperties
+from engine.dem.materials import Material, ModelSpec, PairProperties, build_pair_tables
 from engine.dem.simulation import (
     Simulation,
     check_time_step_fraction,
@@ -342,12 +342,12 @@ def _simulation(model: BenchModel, r_min: float, gravity=(0.0, 0.0, -G),
                                        p["nut.poisson_ratio"])
     k = kernel_settings(model)
     if k is not None:
-        shell = next(m for m in mats if m.name == "shell")
+        names = [m.name for m in mats]
+        shell, kernel = names.index("shell"), names.index("kernel")
+        e_star = float(build_pair_tables(mats, pairs).e_star[kernel, shell])
         r, rc = k["radius_mm"] * 1e-3, (k["radius_mm"] + k["gap_mm"]) * 1e-3
         m_k = _kernel_mass(k)
-        m_s = shell.density * model.template().volume
-        e_star = 1.0 / (2.0 * (1.0 - shell.poisson_ratio**2)
-                        / (2.0 * shell.shear_modulus * (1.0 + shell.poisson_ratio)))
+        m_s = mats[shell].density * model.template().volume
         t_c = hertz_contact_time(m_k * m_s / (m_k + m_s), r * rc / (rc - r), e_star, 2.0)
         dt = min(dt, t_c / KERNEL_STEPS_PER_CONTACT)
     if frame_period is not None:
