@@ -42,9 +42,8 @@ from engine.dem.state import (
     CANDIDATE,
     WAKE_EXACT,
     WAKING,
-    WALL_PLANE,
 )
-from engine.dem.walls import cylinder_overlap, plane_overlap
+from engine.dem.walls import wall_overlap
 
 
 @njit
@@ -74,15 +73,8 @@ def near_moving_wall(bodies, walls, b, nw, skin, dt):
         if vx == 0.0 and vy == 0.0 and vz == 0.0:
             continue
         reach = bodies.bound[b] + skin + math.sqrt(vx * vx + vy * vy + vz * vz) * dt
-        o = (bodies.pos[b, 0] - walls.point[w, 0], bodies.pos[b, 1] - walls.point[w, 1],
-             bodies.pos[b, 2] - walls.point[w, 2])
-        axis = (walls.axis[w, 0], walls.axis[w, 1], walls.axis[w, 2])
-        along = o[0] * axis[0] + o[1] * axis[1] + o[2] * axis[2]
-        if walls.kind[w] == WALL_PLANE:
-            overlap, _ = plane_overlap(o, axis, along, reach, walls.radius[w])
-        else:
-            overlap, _ = cylinder_overlap(o, axis, along, reach, walls.radius[w],
-                                          walls.length[w])
+        overlap, _ = wall_overlap(walls, w, bodies.pos[b, 0], bodies.pos[b, 1],
+                                  bodies.pos[b, 2], reach, 0.0)
         if overlap > 0.0:
             return True
     return False
