@@ -141,3 +141,37 @@ def test_a_wall_moving_onto_a_body_at_rest_is_felt():
         assert naive <= set(sim.w_cand[:n].tolist())
         seen += len(naive)
     assert seen > 0 and sim.b_vel[0, 2] < -0.1  # pushed along with the plate
+
+
+def _shooting_gallery() -> Simulation:
+    """Four nuts far apart flying fast at each other and at a plate: contacts that begin
+    between rebuilds."""
+    sim = Simulation([NUT], {("nut", "nut"): PAIR}, dt=2e-5, gravity=(0, 0, -9.81))
+    quats = random_quaternions(np.random.default_rng(5), 4)
+    starts = [(-0.06, 0.0, 0.03), (0.06, 0.002, 0.031), (0.0, -0.06, 0.028), (0.0, 0.0, 0.09)]
+    speeds = [(3.0, 0.0, 0.0), (-3.0, 0.0, 0.0), (0.0, 3.0, 0.0), (0.0, 0.0, -3.0)]
+    for k in range(4):
+        b = sim.add_body(NUT_TEMPLATE, "nut", starts[k], quats[k])
+        sim.b_vel[b] = speeds[k]
+    sim.add_plane((0, 0, 0), (0, 0, 1), "nut")
+    return sim
+
+
+def test_forces_do_not_depend_on_when_the_list_is_rebuilt():
+    """A listed pair that does not touch contributes nothing and the list is summed in key
+    order, so when the list is rebuilt must not matter: a run that rebuilds at every step gives
+    the same trajectories to the last bit (docs/engine.md, "Neighbour search")."""
+    lazy, eager = _shooting_gallery(), _shooting_gallery()
+    touched = 0
+    for _ in range(60):
+        for _ in range(25):
+            lazy.run(1)
+            eager.stats[2] = 1  # STAT_NEED_REBUILD
+            eager.run(1)
+            touched += lazy.stats[4]  # STAT_NCONTACTS
+        assert lazy.contact_pairs() == _naive_pairs(lazy, 0.0)
+        assert np.array_equal(lazy.b_pos[: lazy.nb], eager.b_pos[: eager.nb])
+        assert np.array_equal(lazy.b_angmom[: lazy.nb], eager.b_angmom[: eager.nb])
+    assert touched > 100  # the nuts met: contact-steps, sphere pairs and sphere-wall rows
+    assert 1 < lazy.stats[1] < 0.2 * eager.stats[1]  # the lazy run did rebuild, rarely
+
