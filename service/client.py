@@ -28,6 +28,7 @@ from pydantic import BaseModel
 
 from engine.result import StackingResult
 from service.schemas import core as s
+from service.schemas import gap as sg
 from service.schemas import study as ss
 
 M = TypeVar("M", bound=BaseModel)
@@ -295,15 +296,45 @@ class Client:
         return self._post(f"/studies/{study_id}/retry", ss.StudyPublic)
 
     # -- gap diagnoses ---------------------------------------------------------------------
-    def create_gap_diagnosis(self, body: Mapping[str, Any],
-                             timeout: float = 1800.0) -> dict[str, Any]:
-        """Run a sim-to-real gap diagnosis (synchronous, minutes; docs/gap.md); returns
-        ``{"id", "report"}``."""
-        r = self.request("POST", "/gap-diagnoses", json=dict(body), timeout=timeout)
-        return dict(r.json())
+    def create_gap_diagnosis(self, body: Mapping[str, Any]) -> sg.GapDiagnosisPublic:
+        """Queue a sim-to-real gap diagnosis (docs/gap.md); answers at once, state ``queued``
+        (``wait_gap_diagnosis`` for the report)."""
+        return self._post("/gap-diagnoses", sg.GapDiagnosisPublic, dict(body))
 
-    def get_gap_diagnosis(self, diagnosis_id: str) -> dict[str, Any]:
-        return dict(self.request("GET", f"/gap-diagnoses/{diagnosis_id}").json())
+    def get_gap_diagnosis(self, diagnosis_id: int) -> sg.GapDiagnosisPublic:
+        return self._get(f"/gap-diagnoses/{diagnosis_id}", sg.GapDiagnosisPublic)
+
+    def wait_gap_diagnosis(self, diagnosis_id: int, progress: bool = True,
+                           timeout: float | None = None, poll: float = 1.0,
+                           on_progress: Callable[[sg.GapDiagnosisPublic], None] | None = None
+                           ) -> sg.GapDiagnosisPublic:
+        """Block until the diagnosis is done or failed; a tqdm bar (the fraction of its steps,
+        the step it finished last) or ``on_progress`` with each record meanwhile."""
+        from tqdm.auto import tqdm
+
+        deadline = None if timeout is None else time.monotonic() + timeout
+        bar = tqdm(total=1.0, desc=f"gap diagnosis {diagnosis_id}", unit="",
+                   bar_format="{l_bar}{bar}| [{elapsed}<{remaining}]{postfix}") \
+            if progress else None
+        try:
+            while True:
+                d = self.get_gap_diagnosis(diagnosis_id)
+                if on_progress is not None:
+                    on_progress(d)
+                if bar is not None:
+                    bar.n = round(d.progress.fraction, 3) if d.progress else 0.0
+                    bar.set_postfix_str(d.progress.stage if d.progress else d.state,
+                                        refresh=False)
+                    bar.refresh()
+                if d.state in ("done", "failed"):
+                    return d
+                if deadline is not None and time.monotonic() > deadline:
+                    raise TimeoutError(f"gap diagnosis {diagnosis_id} not finished after "
+                                       f"{timeout} s")
+                time.sleep(poll)
+        finally:
+            if bar is not None:
+                bar.close()
 
     def wait_study(self, study_id: int, progress: bool = True, timeout: float | None = None,
                    poll: float = 1.0) -> ss.StudyPublic:
@@ -419,14 +450,16 @@ class Client:
 
     def wait(self, resource: Any, progress: bool = True, timeout: float | None = None,
              poll: float = 1.0) -> Any:
-        """Wait for a simulation, study, calibration, job (or list of jobs) returned by this
-        client; returns its final state. A tqdm bar shows progress meanwhile."""
+        """Wait for a simulation, study, calibration, gap diagnosis, job (or list of jobs)
+        returned by this client; returns its final state. A tqdm bar shows progress meanwhile."""
         if isinstance(resource, s.SimulationPublic):
             return self.wait_simulation(resource.id, progress, timeout, poll)
         if isinstance(resource, ss.StudyPublic):
             return self.wait_study(resource.id, progress, timeout, poll)
         if isinstance(resource, ss.CalibrationPublic):
             return self.wait_calibration(resource.id, progress, timeout, poll)
+        if isinstance(resource, sg.GapDiagnosisPublic):
+            return self.wait_gap_diagnosis(resource.id, progress, timeout, poll)
         if isinstance(resource, s.JobPublic):
             return self.wait_jobs([resource.id], progress, timeout, poll)[0]
         if isinstance(resource, list) and all(isinstance(j, s.JobPublic) for j in resource):

@@ -3,13 +3,16 @@
 ``stacking_angle`` calls :func:`engine.api.run_stacking_angle`, or
 :func:`engine.api.run_replicates` when the payload asks for adaptive replication
 (``replication``: ``target_se_deg``, ``max_replicates``): one job, seeds added until the standard
-error of the mean angle reaches the target; ``probe`` runs no physics at all:
+error of the mean angle reaches the target; ``gap_diagnosis`` runs
+:func:`engine.gap.report.run_request` in this process, each finished step of the diagnosis a
+progress report (``stage``, ``fraction``); ``probe`` runs no physics at all:
 it waits ``duration_s`` while reporting progress, so the queue (claim, lease, heartbeat, retry,
 cancel) can be exercised and monitored end to end without a simulation.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import shutil
@@ -70,6 +73,8 @@ def run_job(job: ClaimedJob, progress: ProgressCallback, files_root: Path) -> Ou
     """Dispatch on the job's kind."""
     if job.kind == "stacking_angle":
         return run_stacking_angle(job, progress, files_root)
+    if job.kind == "gap_diagnosis":
+        return run_gap_diagnosis(job, progress)
     if job.kind == "probe":
         return run_probe(job, progress)
     raise PermanentError(f"unknown job kind {job.kind!r}")
@@ -116,6 +121,28 @@ def run_stacking_angle(job: ClaimedJob, progress: ProgressCallback, files_root: 
     payload["files"] = {k: Path(v).name for k, v in (payload.get("files") or {}).items()}
     return Outcome(payload=finite_json(payload), angle_deg=float(result.angle_deg),
                    files_dir=str(out_dir.resolve()), wall_s=wall)
+
+
+def run_gap_diagnosis(job: ClaimedJob, progress: ProgressCallback) -> Outcome:
+    """One sim-to-real gap diagnosis of the request in the payload; its report is the result.
+
+    A request the engine refuses (an unknown effect, no calibration observable) fails for good,
+    its message naming the field.
+    """
+    from engine.gap.report import run_request
+    from engine.params import ParameterError
+
+    def on_step(stage: str, fraction: float) -> None:
+        progress({"stage": stage, "fraction": fraction})
+
+    t0 = time.perf_counter()
+    try:
+        report = run_request(job.payload["request"], progress=on_step)
+    except ParameterError as exc:
+        raise PermanentError(str(exc)) from exc
+    # numpy scalars as plain numbers (as ``python -m engine.gap.report`` writes them)
+    plain = json.loads(json.dumps(report, default=float))
+    return Outcome(payload=finite_json(plain), wall_s=time.perf_counter() - t0)
 
 
 def run_probe(job: ClaimedJob, progress: ProgressCallback) -> Outcome:

@@ -3,6 +3,7 @@
     demcal gap effects                          # the effect library
     demcal gap diagnose OBS.json --out report.json --plots plots/
     demcal gap diagnose --study [--with-stacking] [--parameter-set study-measured]
+    demcal gap diagnose OBS.json --url http://127.0.0.1:8000   # queued on a server
     demcal gap benchmark --cases 8 --seed 1 [--suite steel] [--out bench.json]
 """
 
@@ -33,6 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", help="write the report JSON here (default stdout)")
     p.add_argument("--plots", help="write the plots into this folder")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.add_argument("--url", default=None, help="queue it on this server and wait for the "
+                   "report (default: run it here, no server)")
+    p.add_argument("--token", default=None, help="with --url: bearer token (DEMCAL_API_TOKEN)")
     p.set_defaults(func=_diagnose)
 
     p = gsub.add_parser("benchmark", help="blind check on synthetic data with hidden effects")
@@ -66,13 +70,13 @@ def _effects(args: argparse.Namespace) -> int:
     return 0
 
 
-def _diagnose(args: argparse.Namespace) -> int:
-    from engine.gap.report import plot_report, run_request, study_request, summary_text
-    from engine.params import ParameterError
+def _request(args: argparse.Namespace) -> dict | None:
+    """The request of the command line (None, with the error printed, when unreadable)."""
+    from engine.gap.report import study_request
 
     if args.study == bool(args.request):
         print("demcal gap diagnose: error: give a request file or --study", file=sys.stderr)
-        return 2
+        return None
     if args.study:
         req = study_request(args.with_stacking, args.parameter_set)
     else:
@@ -80,13 +84,60 @@ def _diagnose(args: argparse.Namespace) -> int:
             req = json.loads(Path(args.request).read_text())
         except (OSError, json.JSONDecodeError) as exc:
             print(f"demcal gap diagnose: error: {exc}", file=sys.stderr)
-            return 2
+            return None
     if args.seed is not None:
         req["seed"] = args.seed
+    return req
+
+
+def _local_report(args: argparse.Namespace, req: dict) -> dict | None:
+    from engine.gap.report import run_request
+    from engine.params import ParameterError
+
     try:
-        report = run_request(req, progress=_progress(args.quiet))
+        return run_request(req, progress=_progress(args.quiet))
     except ParameterError as exc:
         print(f"demcal gap diagnose: error: {exc}", file=sys.stderr)
+        return None
+
+
+def _served_report(args: argparse.Namespace, req: dict) -> dict | None:
+    """The report of a diagnosis queued on the server at ``--url`` (progress on stderr)."""
+    from service.client import ApiError, Client
+    from service.schemas.gap import GapDiagnosisPublic
+
+    step = _progress(args.quiet)
+    shown: list[str] = []
+
+    def show(d: GapDiagnosisPublic) -> None:  # a line per step the diagnosis finished
+        if step is not None and d.progress is not None and shown[-1:] != [d.progress.stage]:
+            shown.append(d.progress.stage)
+            step(d.progress.stage, d.progress.fraction)
+
+    with Client(args.url, token=args.token, timeout=60.0) as client:
+        try:
+            d = client.create_gap_diagnosis(req if isinstance(req, dict)
+                                            else {"observations": req})
+            print(f"gap diagnosis {d.id} on {client.url}", file=sys.stderr)
+            d = client.wait_gap_diagnosis(d.id, progress=False, on_progress=show)
+        except ApiError as exc:
+            print(f"demcal gap diagnose: error: {exc}", file=sys.stderr)
+            return None
+    if d.state != "done" or d.report is None:
+        print(f"demcal gap diagnose: error: diagnosis {d.id} failed: {d.error}",
+              file=sys.stderr)
+        return None
+    return d.report
+
+
+def _diagnose(args: argparse.Namespace) -> int:
+    from engine.gap.report import plot_report, summary_text
+
+    req = _request(args)
+    if req is None:
+        return 2
+    report = _served_report(args, req) if args.url else _local_report(args, req)
+    if report is None:
         return 2
     if args.plots:
         report["plots"] = plot_report(report, args.plots)

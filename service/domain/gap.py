@@ -1,86 +1,115 @@
-"""Sim-to-real gap diagnoses run for the API: in a child process (``python -m
-engine.gap.report``: the API process never loads the simulator), the reports kept under the
-files folder (docs/gap.md)."""
+"""Sim-to-real gap diagnoses, queued as jobs of kind ``gap_diagnosis`` (docs/gap.md).
+
+A request is checked here as far as the API process can without the simulator (parameters,
+contact model, repeated observations: a 422 naming the field) and queued; a worker runs it
+(``worker.tasks.run_gap_diagnosis``), storing the step it finished last as the job's progress,
+and writes the report once, as the job's result. The rules only the engine knows (the effects,
+the calibration split) refuse a request there: the diagnosis fails, its error naming the field.
+
+A diagnosis is its job: the same id, its state read off the job's status.
+"""
 
 from __future__ import annotations
 
-import json
-import logging
-import subprocess
-import sys
-import uuid
-from pathlib import Path
+from collections.abc import Mapping, Sequence
 from typing import Any
 
-from service.schemas.gap import GapDiagnosisCreate
+from sqlalchemy.orm import Session
 
-log = logging.getLogger("service.http.routers.gap")
-TIMEOUT_S = 1800.0
+from engine import ENGINE_VERSION
+from engine.params import BUILTIN_PARAMETER_SETS, ParameterError, validate_parameters
+from service.config import Settings
+from service.domain.errors import InvalidInput, NotFound
+from service.domain.submit import resolve_model
+from service.schemas.gap import GapDiagnosisCreate, GapDiagnosisPublic, GapProgressPublic
+from service.store import queue
+from service.store.models import Job, JobKind, Result
+from service.store.states import GapDiagnosisState
 
-
-class DiagnosisTimeout(RuntimeError):
-    """The child ran past :data:`TIMEOUT_S`."""
-
-
-class DiagnosisFailed(RuntimeError):
-    """The child failed; the message is the last line of its stderr."""
-
-
-class DiagnosisRefused(ValueError):
-    """The engine refused the request: ``field`` (dotted) and its message."""
-
-    def __init__(self, field: str, message: str):
-        super().__init__(f"{field}: {message}")
-        self.field, self.message = field, message
+STATE_OF_STATUS: dict[str, GapDiagnosisState] = {
+    "queued": "queued", "running": "running", "succeeded": "done", "failed": "failed",
+    "cancelled": "failed"}
+"""A diagnosis's state by its job's status."""
 
 
-def _failed(proc: subprocess.CompletedProcess[str]) -> DiagnosisFailed:
-    """The traceback to the log, its last line to the client."""
-    log.error("gap diagnosis failed:\n%s", proc.stderr[-8000:])
-    last = (proc.stderr.strip().splitlines() or ["no output"])[-1]
-    return DiagnosisFailed(f"diagnosis failed: {last[-300:]}")
-
-
-def run_diagnosis(body: GapDiagnosisCreate) -> dict[str, Any]:
-    """The diagnosis report of ``body`` (synchronous: minutes)."""
+def engine_request(body: GapDiagnosisCreate) -> dict[str, Any]:
+    """The request as ``engine.gap.report`` reads it (a condition not given takes the test's
+    default, so it is left out)."""
     request = body.model_dump()
-    for o in request["observations"]:  # a condition not given takes the test's default
+    for o in request["observations"]:
         o["conditions"] = {k: v for k, v in o["conditions"].items() if v is not None}
+    return request
+
+
+def _check_observations(observations: Sequence[Mapping[str, Any]]) -> None:
+    """Each observable under each set of conditions at most once."""
+    seen: set[tuple[str, tuple[tuple[str, Any], ...]]] = set()
+    for i, o in enumerate(observations):
+        key = (o["observable"], tuple(sorted(o["conditions"].items())))
+        if key in seen:
+            raise InvalidInput(f"observations.{i}", "each observable and condition set once",
+                               loc=("observations", str(i)))
+        seen.add(key)
+
+
+def _check_model(request: Mapping[str, Any]) -> None:
+    """The parameters (a built-in set, values on top) and the contact model it starts from."""
+    name = request["parameter_set"]
+    if name is not None and name not in BUILTIN_PARAMETER_SETS:
+        raise InvalidInput("parameter_set", "known: " + ", ".join(BUILTIN_PARAMETER_SETS))
+    base = BUILTIN_PARAMETER_SETS[name] if name is not None else {}
     try:
-        proc = subprocess.run([sys.executable, "-m", "engine.gap.report"],
-                              input=json.dumps(request), capture_output=True, text=True,
-                              timeout=TIMEOUT_S, check=False)
-    except subprocess.TimeoutExpired:
-        raise DiagnosisTimeout(f"diagnosis took over {TIMEOUT_S:g} s") from None
-    try:
-        out = json.loads(proc.stdout)
-    except json.JSONDecodeError:
-        raise _failed(proc) from None
-    if proc.returncode == 2 and "error" in out:
-        raise DiagnosisRefused(str(out.get("field", "")), out["error"])
-    if proc.returncode != 0:
-        raise _failed(proc)
-    return out  # type: ignore[no-any-return]
+        validate_parameters({**base, **request["parameters"]})
+    except ParameterError as exc:
+        raise InvalidInput.from_parameter_error(exc, "parameters") from None
+    resolve_model(request["model"])
 
 
-def _folder(files_dir: Path) -> Path:
-    folder = files_dir / "gap"
-    folder.mkdir(parents=True, exist_ok=True)
-    return folder
+def create_diagnosis(session: Session, settings: Settings,
+                     body: GapDiagnosisCreate) -> GapDiagnosisPublic:
+    """Check the request and queue its diagnosis (in the caller's transaction). The same
+    request on the same engine version reuses a stored report: born done."""
+    request = engine_request(body)
+    _check_observations(request["observations"])
+    _check_model(request)
+    job = queue.submit(session, JobKind.gap_diagnosis,
+                       {"request": request, "engine_version": ENGINE_VERSION},
+                       max_attempts=settings.max_attempts)
+    return diagnosis_public(session, job)
 
 
-def store_report(files_dir: Path, report: dict[str, Any]) -> str:
-    """Keep a report; its id."""
-    ident = uuid.uuid4().hex[:12]
-    (_folder(files_dir) / f"{ident}.json").write_text(json.dumps(report))
-    return ident
+def get_diagnosis(session: Session, diagnosis_id: int) -> GapDiagnosisPublic:
+    """A diagnosis by id (404 when there is none)."""
+    job = session.get(Job, diagnosis_id)
+    if job is None or job.kind != JobKind.gap_diagnosis.value:
+        raise NotFound("gap diagnosis", diagnosis_id)
+    return diagnosis_public(session, job)
 
 
-def load_report(files_dir: Path, diagnosis_id: str) -> dict[str, Any] | None:
-    """A kept report (None: no such id)."""
-    if not diagnosis_id.isalnum() or len(diagnosis_id) > 32:
+def _progress(job: Job, state: GapDiagnosisState) -> GapProgressPublic | None:
+    """Nothing while queued, the worker's latest report while running (or where a failed
+    one stopped), all of it once done."""
+    if state == "done":
+        return GapProgressPublic(stage="done", fraction=1.0, updated_at=job.finished_at)
+    if state == "queued" or not job.progress:
         return None
-    path = _folder(files_dir) / f"{diagnosis_id}.json"
-    if not path.exists():
+    return GapProgressPublic.model_validate(job.progress)
+
+
+def _error(job: Job, state: GapDiagnosisState) -> str | None:
+    if state != "failed":
         return None
-    return json.loads(path.read_text())  # type: ignore[no-any-return]
+    if job.status == "cancelled":
+        return job.error or "the diagnosis was cancelled"
+    return job.error or "the diagnosis failed"
+
+
+def diagnosis_public(session: Session, job: Job) -> GapDiagnosisPublic:
+    """A diagnosis job as the API shows it: state, progress, the report once done."""
+    state = STATE_OF_STATUS[job.status]
+    result = session.get(Result, job.result_id) if job.result_id is not None else None
+    return GapDiagnosisPublic(
+        id=job.id, state=state, progress=_progress(job, state),
+        report=dict(result.payload) if result is not None and state == "done" else None,
+        error=_error(job, state), attempts=job.attempts, created_at=job.created_at,
+        started_at=job.started_at, finished_at=job.finished_at)

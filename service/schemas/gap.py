@@ -4,6 +4,7 @@ conditions are in the JSON Schema)."""
 
 from __future__ import annotations
 
+from datetime import datetime
 from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, create_model
@@ -15,6 +16,7 @@ from engine.gap.observables import (
     ConditionSpec,
     ObservableSpec,
 )
+from service.store.states import GapDiagnosisState
 
 MAX_SYNC_OBSERVATIONS = 12
 
@@ -52,16 +54,17 @@ def _observation_model(spec: ObservableSpec) -> type[BaseModel]:
 OBSERVATION_MODELS = tuple(_observation_model(OBSERVABLES[n]) for n in BENCH_OBSERVABLES)
 GapObservation = Annotated[Union[OBSERVATION_MODELS],  # type: ignore[valid-type]  # noqa: UP007
                            Field(discriminator="observable")]
-"""A bench-test observation; ``observable`` picks its model (the stacking angle is not served
-synchronously: ``demcal gap diagnose``)."""
+"""A bench-test observation; ``observable`` picks its model (the stacking angle, minutes per
+model evaluation, is not served: ``demcal gap diagnose``)."""
 
 
 class GapDiagnosisCreate(BaseModel):
     observations: list[GapObservation] = Field(
         min_length=1, max_length=MAX_SYNC_OBSERVATIONS,
         description="at least one with role calibration: a rule across items, so not in the "
-                    "JSON Schema (a 422 names it)")
-    parameter_set: str | None = "study-calibrated"
+                    "JSON Schema (a diagnosis without one fails, its error naming the rule)")
+    parameter_set: str | None = Field(
+        default="study-calibrated", description="a built-in parameter set (422 otherwise)")
     parameters: dict[str, float] = Field(default_factory=dict)
     model: dict[str, str] = Field(default_factory=dict)
     calibrate: list[str] | None = None
@@ -69,6 +72,24 @@ class GapDiagnosisCreate(BaseModel):
     seed: int = Field(default=0, ge=0, le=2**31 - 1)
 
 
+class GapProgressPublic(BaseModel):
+    """How far a diagnosis is: the step it finished last and the fraction of its steps done."""
+
+    stage: str = ""
+    fraction: float = Field(0.0, ge=0, le=1)
+    updated_at: datetime | None = None
+
+
 class GapDiagnosisPublic(BaseModel):
-    id: str
-    report: dict[str, Any]
+    """A queued diagnosis (docs/gap.md): its state, progress while it runs, the report once
+    done, the reason once failed. ``id`` is also its job's id (``/v1/jobs/{id}/events``)."""
+
+    id: int
+    state: GapDiagnosisState
+    progress: GapProgressPublic | None = None
+    report: dict[str, Any] | None = None
+    error: str | None = None
+    attempts: int = 0
+    created_at: datetime
+    started_at: datetime | None = None
+    finished_at: datetime | None = None
