@@ -10,8 +10,8 @@ and phase (``DEMCAL_API_TOKEN=tok demcal serve --workers 0``, then ``st run
 http://127.0.0.1:8000/openapi.json --checks all --phases examples,coverage,fuzzing,stateful
 --max-time 600 -H "Authorization: Bearer tok" --baseline tests/schemathesis-baseline.json``).
 The baseline holds its one known limitation: rules across fields (a factor's low below its
-high, a design needs factors, max_replicates only with target_se_deg, a diagnosis needs a
-calibration observation) that JSON Schema cannot carry, so a schema-valid request can get a
+high, a design needs factors, max_replicates only with target_se_deg, a diagnosis takes each
+observation once) that JSON Schema cannot carry, so a schema-valid request can get a
 422 naming the rule (``positive_data_acceptance``, status 422, on those five operations only).
 """
 
@@ -65,14 +65,9 @@ def _schema(app):  # type: ignore[no-untyped-def]
     return schemathesis.openapi.from_asgi("/openapi.json", app)
 
 
-# Valid-looking diagnoses start a diagnosis process each (0.4 s for a refusal, minutes for a
-# request that runs); the default run leaves their positive cases to the slow run and to the
-# CLI run against `demcal serve` (docs in the module docstring). One such case failed once on
-# its first call in a fresh clone and passed when repeated: a negative case that was valid (only
-# its header was mutated) ran a 34 s diagnosis past the transport's 10 s default read timeout.
-# Each answer now gets ``REQUEST_TIMEOUT_S`` (a request that runs must be allowed to finish), and
-# the observation ranges are in the schema, so a nonsense measurement is a quick 422.
-HEAVY_POSITIVE = {"POST /v1/gap-diagnoses"}
+# A valid-looking diagnosis is queued, not run (no worker here), so its positive cases answer at
+# once like any other operation's. They once ran a diagnosis each (34 s: one went past the
+# transport's 10 s default read timeout), hence the generous ``REQUEST_TIMEOUT_S``.
 REQUEST_TIMEOUT_S = 600.0
 
 
@@ -84,15 +79,13 @@ def _describe(exc: BaseException, depth: int = 0) -> str:
     return text
 
 
-def _run(app, examples: int, skip_heavy: bool = False) -> tuple[int, list[str]]:  # type: ignore[no-untyped-def]
+def _run(app, examples: int) -> tuple[int, list[str]]:  # type: ignore[no-untyped-def]
     """Run every operation with ``examples`` generated cases; (cases run, failures)."""
     schema = _schema(app)
     failures: list[str] = []
     n = 0
     operations = [result.ok() for result in schema.get_all_operations()]
     for operation, mode in itertools.product(operations, GenerationMode):
-        if skip_heavy and operation.label in HEAVY_POSITIVE and mode == GenerationMode.POSITIVE:
-            continue
         strategy = operation.as_strategy(generation_mode=mode)
         label = f"{operation.label} ({mode.value})"
 
@@ -115,10 +108,9 @@ def _run(app, examples: int, skip_heavy: bool = False) -> tuple[int, list[str]]:
     return n, failures
 
 
-def _check(app, fuzz_dir: Path, examples: int,  # type: ignore[no-untyped-def]
-           skip_heavy: bool = False) -> None:
+def _check(app, fuzz_dir: Path, examples: int) -> None:  # type: ignore[no-untyped-def]
     t0 = time.perf_counter()
-    n, failures = _run(app, examples, skip_heavy)
+    n, failures = _run(app, examples)
     print(f"schemathesis: {n} cases, {time.perf_counter() - t0:.0f} s, "
           f"{len(failures)} failing operation(s)")
     assert n > 0
@@ -127,7 +119,7 @@ def _check(app, fuzz_dir: Path, examples: int,  # type: ignore[no-untyped-def]
 
 
 def test_generated_requests_get_documented_answers_and_no_server_error(app, fuzz_dir) -> None:  # type: ignore[no-untyped-def]
-    _check(app, fuzz_dir, int(os.environ.get("DEMCAL_FUZZ_EXAMPLES", "30")), skip_heavy=True)
+    _check(app, fuzz_dir, int(os.environ.get("DEMCAL_FUZZ_EXAMPLES", "30")))
 
 
 @pytest.mark.slow

@@ -1,7 +1,8 @@
 """Sim-to-real gap diagnoses, queued as jobs of kind ``gap_diagnosis`` (docs/gap.md).
 
-A request is checked here as far as the API process can without the simulator (parameters,
-contact model, repeated observations: a 422 naming the field) and queued; a worker runs it
+A request is checked by its schema (observations, parameter set) and here as far as the API
+process can without the simulator (parameter ranges, the contact model, an observation given
+twice: a 422 naming the field), then queued; a worker runs it
 (``worker.tasks.run_gap_diagnosis``), storing the step it finished last as the job's progress,
 and writes the report once, as the job's result. The rules only the engine knows (the effects,
 the calibration split) refuse a request there: the diagnosis fails, its error naming the field.
@@ -17,7 +18,7 @@ from typing import Any
 from sqlalchemy.orm import Session
 
 from engine import ENGINE_VERSION
-from engine.params import BUILTIN_PARAMETER_SETS, ParameterError, validate_parameters
+from engine.params import ParameterError, validate_parameters
 from service.config import Settings
 from service.domain.errors import InvalidInput, NotFound
 from service.domain.submit import resolve_model
@@ -52,17 +53,12 @@ def _check_observations(observations: Sequence[Mapping[str, Any]]) -> None:
         seen.add(key)
 
 
-def _check_model(request: Mapping[str, Any]) -> None:
-    """The parameters (a built-in set, values on top) and the contact model it starts from."""
-    name = request["parameter_set"]
-    if name is not None and name not in BUILTIN_PARAMETER_SETS:
-        raise InvalidInput("parameter_set", "known: " + ", ".join(BUILTIN_PARAMETER_SETS))
-    base = BUILTIN_PARAMETER_SETS[name] if name is not None else {}
+def _check_parameters(parameters: Mapping[str, float]) -> None:
+    """The values on top of the set, each within its range (the schema only shows them)."""
     try:
-        validate_parameters({**base, **request["parameters"]})
+        validate_parameters(parameters, complete=False)
     except ParameterError as exc:
         raise InvalidInput.from_parameter_error(exc, "parameters") from None
-    resolve_model(request["model"])
 
 
 def create_diagnosis(session: Session, settings: Settings,
@@ -71,7 +67,8 @@ def create_diagnosis(session: Session, settings: Settings,
     request on the same engine version reuses a stored report: born done."""
     request = engine_request(body)
     _check_observations(request["observations"])
-    _check_model(request)
+    _check_parameters(request["parameters"])
+    resolve_model(request["model"])  # the sub-model names (engine.dem.materials: no kernels)
     job = queue.submit(session, JobKind.gap_diagnosis,
                        {"request": request, "engine_version": ENGINE_VERSION},
                        max_attempts=settings.max_attempts)

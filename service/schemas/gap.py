@@ -16,9 +16,12 @@ from engine.gap.observables import (
     ConditionSpec,
     ObservableSpec,
 )
+from engine.params import BUILTIN_PARAMETER_SETS
+from service.schemas.core import RangedValues
 from service.store.states import GapDiagnosisState
 
 MAX_SYNC_OBSERVATIONS = 12
+BuiltinSet = Literal[tuple(BUILTIN_PARAMETER_SETS)]  # type: ignore[valid-type]
 
 
 def _condition_type(cond: ConditionSpec) -> Any:
@@ -61,11 +64,14 @@ model evaluation, is not served: ``demcal gap diagnose``)."""
 class GapDiagnosisCreate(BaseModel):
     observations: list[GapObservation] = Field(
         min_length=1, max_length=MAX_SYNC_OBSERVATIONS,
-        description="at least one with role calibration: a rule across items, so not in the "
-                    "JSON Schema (a diagnosis without one fails, its error naming the rule)")
-    parameter_set: str | None = Field(
-        default="study-calibrated", description="a built-in parameter set (422 otherwise)")
-    parameters: dict[str, float] = Field(default_factory=dict)
+        description="each observable and set of conditions once (a 422 names a repeat) and at "
+                    "least one to calibrate on (a diagnosis without one fails, its error "
+                    "naming the rule): rules across items, so not in the JSON Schema")
+    parameter_set: BuiltinSet | None = Field(
+        default="study-calibrated", description="the built-in parameter set the model starts "
+                                                "from (none: the defaults)")
+    parameters: RangedValues = Field(default_factory=dict,
+                                     description="values on top of the set")
     model: dict[str, str] = Field(default_factory=dict)
     calibrate: list[str] | None = None
     effects: list[str] | None = Field(default=None, max_length=32)
