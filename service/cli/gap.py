@@ -72,12 +72,12 @@ def _effects(args: argparse.Namespace) -> int:
 
 def _request(args: argparse.Namespace) -> dict | None:
     """The request of the command line (None, with the error printed, when unreadable)."""
-    from engine.gap.report import study_request
-
     if args.study == bool(args.request):
         print("demcal gap diagnose: error: give a request file or --study", file=sys.stderr)
         return None
     if args.study:
+        from engine.gap.report import study_request
+
         req = study_request(args.with_stacking, args.parameter_set)
     else:
         try:
@@ -85,6 +85,8 @@ def _request(args: argparse.Namespace) -> dict | None:
         except (OSError, json.JSONDecodeError) as exc:
             print(f"demcal gap diagnose: error: {exc}", file=sys.stderr)
             return None
+        if isinstance(req, list):  # the observations alone
+            req = {"observations": req}
     if args.seed is not None:
         req["seed"] = args.seed
     return req
@@ -116,8 +118,7 @@ def _served_report(args: argparse.Namespace, req: dict) -> dict | None:
 
     with Client(args.url, token=args.token, timeout=60.0) as client:
         try:
-            d = client.create_gap_diagnosis(req if isinstance(req, dict)
-                                            else {"observations": req})
+            d = client.create_gap_diagnosis(req)
             print(f"gap diagnosis {d.id} on {client.url}", file=sys.stderr)
             d = client.wait_gap_diagnosis(d.id, progress=False, on_progress=show)
         except ApiError as exc:
