@@ -166,9 +166,10 @@ def test_a_worker_runs_a_diagnosis_to_done_with_progress_on_the_way(api, setting
     d = api.create_gap_diagnosis(TINY)
     _work(settings)
     assert seen and all(s.state == "running" for s in seen)
-    assert seen[0].progress is not None and seen[0].progress.stage == "model as given"
+    stages = [s.progress.stage for s in seen if s.progress is not None]
+    assert stages[:2] == ["started", "model as given"]
     fractions = [s.progress.fraction for s in seen if s.progress is not None]
-    assert fractions == sorted(fractions) and 0 < fractions[0] < 1
+    assert fractions == sorted(fractions) and fractions[0] == 0 and 0 < fractions[1] < 1
     done = api.get_gap_diagnosis(d.id)
     assert done.state == "done" and done.error is None and done.attempts == 1
     assert done.progress is not None and done.progress.fraction == 1.0

@@ -136,6 +136,7 @@ def run_gap_diagnosis(job: ClaimedJob, progress: ProgressCallback) -> Outcome:
         progress({"stage": stage, "fraction": fraction})
 
     t0 = time.perf_counter()
+    on_step("started", 0.0)  # replaces what an earlier, lost attempt last reported
     try:
         report = run_request(job.payload["request"], progress=on_step)
     except ParameterError as exc:
