@@ -63,7 +63,7 @@ def test_gap_diagnose_needs_a_request_or_study(capsys, tmp_path):
     assert "observations" in capsys.readouterr().err
 
 
-def test_rest_refuses_stacking_observables_synchronously(api):
+def test_rest_refuses_stacking_observables(api):
     body = {"observations": [{"observable": "stacking.angle", "conditions": {},
                               "mean": 39.59, "sd": 0.535, "n": 20}]}
     with pytest.raises(ApiError) as err:
