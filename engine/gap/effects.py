@@ -214,9 +214,10 @@ for _effect in (
            "2.08 g, restitution 0.2 on the shell; engine.scenes.bench.KERNEL_DEFAULTS) in a "
            "spherical cavity; magnitude: the gap between kernel and shell", "mm", 0.5,
            (0.0, 1.5), _kernel, frozenset({"drop.restitution", "roll.tan_tilt"})),
-    Effect("fill_protocol", "the lab's protocol differs from the simulated one: overfilled "
-           "(500 nuts generated, most spill round the tube) instead of filled to the rim",
-           "switch", 1.0, (0.0, 1.0), _stacking_override("n_particles", lambda a: 500),
+    Effect("fill_protocol", "the lab's fill instead of the simulated one: the tube filled "
+           "flush to its rim (the `lab` preset's protocol) where the study's simulation "
+           "generates 500 nuts and lets the surplus spill round the tube (`paper`)",
+           "switch", 1.0, (0.0, 1.0), _stacking_override("fill_protocol", lambda a: "flush"),
            STACKING_ONLY, categorical=True),
     Effect("lift_speed", "the cylinder lifted faster than 0.05 m/s (magnitude: m/s added)",
            "m/s", 0.05, (0.0, 0.5), _stacking_override("lift_speed", lambda a: 0.05 + a),
