@@ -230,6 +230,13 @@ def test_confirmation_of_the_study_verification(reduced):
 
     half = stats.t.ppf(0.975, 11) * math.sqrt(reduced.mse) * math.sqrt(1 / 5 + h0)
     assert check.pi_high - check.predicted == pytest.approx(half, rel=1e-12)
+    # the reading names both checks: the model's interval and the distance to the target, with
+    # the runs' own interval 41.12 +- 2.776 * 1.79 / sqrt(5) = [38.90, 43.34], which covers 39.59
+    text = check.reading
+    assert text.startswith("failure to confirm: the mean of 5 run(s), 41.12, lies outside")
+    assert "+1.53 from the target 39.59 (3.86 %)" in text
+    assert "[38.90, 43.34] covers it" in text
+    assert check.to_dict()["reading"] == text
 
 
 def test_steepest_ascent_path_and_next_design():

@@ -47,9 +47,41 @@ class Confirmation:
     def verdict(self) -> str:
         return "confirmed" if self.passed else "failure to confirm"
 
+    def mean_interval(self) -> tuple[float, float] | None:
+        """The runs' own Student-t interval of their mean (None for a single run)."""
+        if self.n < 2 or not math.isfinite(self.observed_sd):
+            return None
+        half = stats.t.ppf(1.0 - self.alpha / 2.0, self.n - 1) * self.observed_sd / math.sqrt(
+            self.n)
+        return self.observed_mean - half, self.observed_mean + half
+
+    @property
+    def reading(self) -> str:
+        """The verdict in words, naming both checks: the model's (is the observed mean inside
+        the prediction interval?) and the target's (how far is it, and do the runs' own
+        interval cover it?)."""
+        level = f"{100 * (1 - self.alpha):g} %"
+        where = "inside" if self.passed else "outside"
+        out = (f"{self.verdict}: the mean of {self.n} run(s), {self.observed_mean:.2f}, lies "
+               f"{where} the model's {level} prediction interval "
+               f"[{self.pi_low:.2f}, {self.pi_high:.2f}]")
+        if self.target is None:
+            return out
+        gap = self.observed_mean - self.target
+        out += f"; it is {gap:+.2f} from the target {self.target:g}"
+        if self.relative_error_percent is not None and math.isfinite(self.relative_error_percent):
+            out += f" ({self.relative_error_percent:.2f} %)"
+        own = self.mean_interval()
+        if own is None:
+            return out + " (one run: no interval of its own)"
+        covers = own[0] <= self.target <= own[1]
+        return out + (f", and the runs' own {level} interval of their mean "
+                      f"[{own[0]:.2f}, {own[1]:.2f}] {'covers' if covers else 'misses'} it")
+
     def to_dict(self) -> dict[str, Any]:
         d = dict(self.__dict__)
         d["verdict"] = self.verdict
+        d["reading"] = self.reading
         return json_safe(d)
 
     def to_text(self) -> str:
@@ -60,6 +92,7 @@ class Confirmation:
             f"  observed mean {self.observed_mean:.4f}, sd "
             + ("n/a" if not math.isfinite(self.observed_sd) else f"{self.observed_sd:.4f}"),
             f"  verdict: {self.verdict}",
+            f"  reading: {self.reading}",
         ]
         if self.target is not None and self.relative_error_percent is not None:
             lines.append(

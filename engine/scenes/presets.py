@@ -11,10 +11,9 @@ Three presets, each a different test (docs/stacking.md says why each setting is 
 ``lab``
     the laboratory's protocol: the tube filled flush to its rim, then lifted.
 ``quick``
-    a cheaper version of ``paper``'s protocol for demos and CI: the same tube and factory, 200
-    nuts generated (1 s at 200/s), so the tube (about 135 flush) still overflows and the pile
-    keeps a braced foot. Its offset from ``paper`` over the study's Box-Behnken points is in
-    docs/stacking.md.
+    a cheaper version of ``paper``'s protocol for demos and CI: the same tube and factory, 300
+    nuts generated (1.5 s at 200/s), so the tube still overflows and the pile keeps its foot.
+    Its offset from ``paper`` over the study's Box-Behnken points is in docs/stacking.md.
 """
 
 from __future__ import annotations
@@ -183,7 +182,7 @@ SETTING_CHOICES: dict[str, tuple[str, ...]] = {
 PRESETS: dict[str, dict[str, object]] = {
     "paper": {},
     "lab": {"fill_protocol": "flush", "n_particles": 0},
-    "quick": {"n_particles": 200},
+    "quick": {"n_particles": 300},
 }
 assert tuple(PRESETS) == PRESET_NAMES
 

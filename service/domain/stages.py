@@ -412,7 +412,7 @@ def _confirmation_progress(session: Session,
 
 
 _CONFIRMATION_KEYS = ("observed_mean", "observed_sd", "n", "pi_low", "pi_high", "predicted",
-                      "verdict", "relative_error_percent")
+                      "verdict", "reading", "relative_error_percent")
 
 
 # -- the table -------------------------------------------------------------------------------
@@ -439,7 +439,7 @@ STAGE_TABLE: dict[str, Stage] = {
     "confirmation": Stage(
         title="5. Confirmation runs", start=_confirmation_start, runs=_confirmation_runs,
         progress=_confirmation_progress, decide=_confirmation_decision,
-        line=lambda v: str(v.get("verdict")),
+        line=lambda v: str(v.get("reading") or v.get("verdict")),
         summarise=lambda v: {"confirmation": {k: v.get(k) for k in _CONFIRMATION_KEYS}}),
 }
 
