@@ -10,8 +10,9 @@ A request (``demcal gap diagnose OBS.json``, ``POST /v1/gap-diagnoses``):
      "effects": ["flattened", "lever"],          # optional: default every registered effect
      "seed": 0}
 
-``python -m engine.gap.report`` reads a request on stdin and writes the report on stdout (the
-service runs diagnoses that way, in a child process, so the API process never loads numba).
+``python -m engine.gap.report`` reads a request on stdin and writes the report on stdout (a
+diagnosis outside the service; the service queues it as a job and its worker calls
+:func:`run_request`, so the API process never loads numba).
 """
 
 from __future__ import annotations
