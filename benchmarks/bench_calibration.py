@@ -33,7 +33,8 @@ Simulators (``--simulator``):
   nut-nut rolling friction and nut-steel restitution coded on the study's Box-Behnken ranges
   0.4-0.6, 0.3-0.5, 0.40-0.52; the equation is extended outside them as it stands) plus
   Gaussian noise of sd 0.45 deg, the scatter of the study's five EDEM centre points (pure
-  error 0.76 on 4 df: sd 0.44). The other parameters have no effect in it.
+  error 0.76 on 4 df: sd 0.44), or of sd ``--noise-sd`` (2.2 deg: the pooled sd of the
+  confirmation replicates on ``quick``). The other parameters have no effect in it.
 
 rsm is the study's recipe as ``service/domain/stages.py`` drives it, with the same defaults:
 Plackett-Burman 12 over the eight screening factors, the three largest significant effects
@@ -103,9 +104,15 @@ def surrogate_bbd_mean(parameters: Mapping[str, float]) -> float:
     return 40.25 + 2.28 * a + 0.57 * b + 0.44 * c + 0.62 * a * a - 0.73 * b * b
 
 
-def surrogate_bbd(parameters: Mapping[str, float], seed: int) -> tuple[float, dict[str, Any]]:
-    mean = surrogate_bbd_mean(parameters)
-    return float(mean + np.random.default_rng(seed).normal(0.0, BBD_NOISE_SD)), {}
+def surrogate_bbd_with(noise_sd: float = BBD_NOISE_SD) -> Simulator:
+    """The stand-in with Gaussian noise of sd ``noise_sd`` (deg)."""
+
+    def surrogate_bbd(parameters: Mapping[str, float], seed: int) -> tuple[float, dict[str, Any]]:
+        mean = surrogate_bbd_mean(parameters)
+        return float(mean + np.random.default_rng(seed).normal(0.0, noise_sd)), {
+            "noise_sd": noise_sd}
+
+    return surrogate_bbd
 
 
 def quick(parameters: Mapping[str, float], seed: int) -> tuple[float, dict[str, Any]]:
@@ -117,7 +124,7 @@ def quick(parameters: Mapping[str, float], seed: int) -> tuple[float, dict[str, 
                                 "model_spec": r.model_spec}
 
 
-SIMULATORS: dict[str, Simulator] = {"surrogate-bbd": surrogate_bbd, "quick": quick}
+SIMULATORS: dict[str, Simulator] = {"surrogate-bbd": surrogate_bbd_with(), "quick": quick}
 
 
 class Counter:
@@ -199,7 +206,8 @@ def run_bayes(sim: Counter, target: float, seed: int, setup: str = "three") -> d
     conf = res.confirmations[-1] if res.confirmations else None
     angles = [] if conf is None else [o.values["angle_deg"] for o in cal.observations
                                       if o.purpose == "confirmation" and o.batch == conf.batch]
-    return {"point": {f.name: res.recommended["point"][f.name] for f in BAYES_FACTORS},
+    point = conf.point if conf is not None else res.recommended["point"]  # what was confirmed
+    return {"point": {f.name: point[f.name] for f in BAYES_FACTORS},
             "angles": angles, "status": res.status,
             "set_spread": res.equivalent_set["spread"],
             "no_effect": [f["name"] for f in res.factor_effects if f["no_effect"]],
@@ -236,11 +244,15 @@ def print_summary(rows: list[dict[str, Any]], methods: list[str], target: float)
             print(f"{method}: no finished seed")
             continue
         ok = sum(r["covers"] for r in rs)
+        truth = ""  # the synthetic stand-in's interval against its noise-free mean at the point
+        if all(r.get("covers_truth") is not None for r in rs):
+            truth = (f"covers the true mean at its point in "
+                     f"{sum(bool(r['covers_truth']) for r in rs)}/{len(rs)}, ")
         print(f"{method}: median simulations {statistics.median(r['simulations'] for r in rs):g}"
               f", confirmation interval covers the target in {ok}/{len(rs)}, median "
               f"|mean - target| {statistics.median(abs(r['mean'] - target) for r in rs):.3f}"
               f" deg, median interval width "
-              f"{statistics.median(r['high'] - r['low'] for r in rs):.3f} deg, "
+              f"{statistics.median(r['high'] - r['low'] for r in rs):.3f} deg, {truth}"
               f"total cpu {sum(r.get('cpu_s', math.nan) for r in rs):.1f} s, "
               f"total wall {sum(r['wall_s'] for r in rs):.1f} s")
 
@@ -281,6 +293,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="procedure seeds first-seed .. first-seed + seeds - 1")
     ap.add_argument("--methods", default="rsm,bayes")
     ap.add_argument("--target", type=float, default=STUDY_TARGET_ANGLE)
+    ap.add_argument("--noise-sd", type=float, default=BBD_NOISE_SD,
+                    help="surrogate-bbd's run-to-run sd (deg); 2.2 is quick's measured scatter")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--jsonl", type=Path, default=None,
                     help="append each (method, seed) row to this file as soon as it finishes")
@@ -295,13 +309,16 @@ def main(argv: list[str] | None = None) -> int:
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     commit = git_commit()
-    print(f"simulator {args.simulator}, target {args.target:g} deg, seeds "
+    noise = f", noise sd {args.noise_sd:g} deg" if args.simulator == "surrogate-bbd" else ""
+    print(f"simulator {args.simulator}{noise}, target {args.target:g} deg, seeds "
           f"{seeds[0]}..{seeds[-1]}")
     print(HEADER)
     rows = []
     for method in methods:
         for s in seeds:
-            sim = Counter(SIMULATORS[args.simulator], label=f"{method} seed {s}")
+            simulator = (surrogate_bbd_with(args.noise_sd) if args.simulator == "surrogate-bbd"
+                         else SIMULATORS[args.simulator])
+            sim = Counter(simulator, label=f"{method} seed {s}")
             c0, t0 = time.process_time(), time.perf_counter()
             if method == "rsm":
                 out = run_rsm(sim, args.target, 1_000_000 * s)
@@ -313,13 +330,14 @@ def main(argv: list[str] | None = None) -> int:
             truth = math.nan  # known for the synthetic stand-in: its noise-free mean there
             if args.simulator == "surrogate-bbd" and out["point"]:
                 truth = surrogate_bbd_mean(out["point"]) - args.target
+            covers_truth = bool(lo <= args.target + truth <= hi) if math.isfinite(truth) else None
             made = {"simulator": args.simulator, "target": args.target,
                     "procedure_seed": 1_000_000 * s, "engine_version": ENGINE_VERSION,
                     "git_commit": commit, "bayes_factors": args.bayes_factors,
                     **sim.made, "runs": sim.runs}
             row = {"method": method, "seed": s, "simulations": sim.n, "mean": mean, "sd": sd,
                    "low": lo, "high": hi, "covers": covers, "cpu_s": cpu, "wall_s": wall,
-                   "true_error": truth, **out, **made}
+                   "true_error": truth, "covers_truth": covers_truth, **out, **made}
             rows.append(row)
             print_row(row)
             if args.jsonl is not None:

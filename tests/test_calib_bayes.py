@@ -95,7 +95,8 @@ def test_study_box_behnken_through_the_surrogate_contains_the_study_optimum():
 
 
 def test_ask_is_a_function_of_the_runs_told():
-    settings = BayesSettings(seed=3, p_stop=0.999)  # search on (this response is easy)
+    # search on (this response is easy); no replicate pairs, so the batch's penalty shows
+    settings = BayesSettings(seed=3, p_stop=0.999, min_noise_df=0)
     a = BayesCalibration(FACTORS, [TARGET], settings)
     b = BayesCalibration(FACTORS, [TARGET], settings)
     start = a.ask()
@@ -147,16 +148,30 @@ def test_t_interval():
 
 
 def test_a_confirmation_too_wide_to_show_a_match_is_flagged():
-    # a simulator whose scatter (sd 4) dwarfs the tolerance (0.5): the budget runs out, and a
-    # 3-run interval "covers" the target only by being wide; the result says so
+    # a simulator whose scatter (sd 4) dwarfs the tolerance (0.5): the search stops on what a
+    # confirmation can resolve, and the result says that the tolerance is not resolved, and
+    # that the interval "covers" the target only by being wide
     def noisy(point, seed):
         return {"y": 40.0 + 2.0 * (2 * point["a"] - 1) + np.random.default_rng(seed).normal(0, 4)}
 
     cal = BayesCalibration(FACTORS[:1], [TARGET], BayesSettings(seed=0, max_simulations=12))
     res = run_calibration(cal, noisy, seed=3)
     assert res.n_simulations <= 12 and res.warnings
-    assert any("budget ran out" in w for w in res.warnings)
+    noise = res.resolution["y"]["noise_sd"]
+    assert any("unresolved" in w and f"sd {noise:.3g}" in w for w in res.warnings)
     conf = res.confirmations[-1].per_target["y"]
     if conf["covered"]:
         assert any("twice the tolerance" in w for w in res.warnings)
     assert "Warning:" in res.to_text()
+
+
+def test_the_budget_stop_is_flagged():
+    # a stopping rule that cannot hold (p_stop 0.999 on a noisy response): the budget ends it
+    def noisy(point, seed):
+        return {"y": 40.0 + 2.0 * (2 * point["a"] - 1) + np.random.default_rng(seed).normal(0, 1)}
+
+    cal = BayesCalibration(FACTORS[:1], [TARGET], BayesSettings(seed=0, max_simulations=12,
+                                                                p_stop=0.999))
+    res = run_calibration(cal, noisy, seed=3)
+    assert res.n_simulations == 12
+    assert any("budget ran out" in w for w in res.warnings)

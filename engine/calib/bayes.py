@@ -11,14 +11,23 @@ The procedure (docs/calibration.md gives the reasoning):
    independent); the batch's first point maximises it, each further point maximises it times a
    local penalty ``1 - exp(-d^2 / 2)`` (``d`` the distance to the points already in the batch in
    units of the length-scales, capped at the box width) so that one batch does not run the same
-   setting twice;
-3. stop when the recommended point has ``p >= p_stop`` and every posterior sd there is at most
-   ``sd_stop`` times its tolerance (after at least ``min_search_batches`` batches), or when the
-   budget leaves just enough runs to confirm;
-4. confirmation: ``confirmation_runs`` replicates at the recommended point; each observable's
-   mean gets its Student-t interval; the calibration is confirmed when every interval covers
-   its target. A failed confirmation returns to the search (its runs join the data) while the
-   budget allows.
+   setting twice. While the replicates' pure error has fewer than ``min_noise_df`` degrees of
+   freedom, the batch's best point is run twice instead (the stopping rule rests on the noise,
+   and only replicates measure it);
+3. stop when more search cannot tell the recommended point apart better than its confirmation
+   will: with ``sigma`` the fitted noise sd and ``n_c`` the confirmation's runs, the
+   confirmation resolves ``r = t(1 - alpha/2, n_c - 1) sigma / sqrt(n_c)``; the band is
+   ``b = max(tolerance, r)``; stop when every posterior sd at the point is at most ``sd_stop b``
+   and P(every mean within its band) >= ``p_stop`` (after at least ``min_search_batches``
+   batches), or when the budget leaves just enough runs to confirm. With little noise the
+   band is the tolerance and the rule is the plain one;
+4. confirmation: ``n_c`` replicates at the recommended point, the fewest from
+   ``confirmation_runs`` to ``max_confirmation_runs`` whose half-width at the fitted noise is
+   within the tolerance; each observable's mean gets its Student-t interval; the calibration
+   is confirmed when every interval covers its target. A failed confirmation returns to the
+   search (its runs join the data) while the budget allows. When the noise leaves the
+   tolerance unresolved (``r > tolerance``) the result says so, with the noise sd and the runs
+   a match to the tolerance would need.
 
 The answer is a set (:class:`BayesResult`): the credible set, the points whose
 ``(1 - set_alpha)`` posterior interval of every response reaches the target's tolerance band, so
@@ -81,12 +90,20 @@ class BayesSettings:
     centre_runs: int = 2  # replicates of the centre in the start
     batch_size: int = 2
     max_simulations: int = 24  # every run counts, confirmations included
-    confirmation_runs: int = 3
+    confirmation_runs: int = 3  # the fewest a confirmation has
+    # more when the noise asks for it: 5 runs halve a 3-run interval (half-width 2.48 sigma ->
+    # 1.24 sigma: the t quantile falls from 4.30 to 2.78); halving it again takes 13 runs, more
+    # than half of a 24-run budget
+    max_confirmation_runs: int = 5
     p_stop: float = 0.9
-    sd_stop: float = 0.5  # posterior sd at the point <= sd_stop * tolerance
+    sd_stop: float = 0.5  # posterior sd at the point <= sd_stop * the resolvable band
     # the start's noise rests on one replicate pair (1 df): a chance close pair makes the fit
     # nearly noise-free and over-confident, so at least one search batch comes before a stop
     min_search_batches: int = 1
+    # the stopping rule needs the noise sd: below 3 df of pure error the batch replicates its
+    # best point. On 1 df the estimate is below half the true sd with probability 0.38 (the
+    # search then chases a precision the noise forbids); on 3 df, 0.14
+    min_noise_df: int = 3
     alpha: float = 0.05  # confirmation interval: 100 (1 - alpha) %
     set_alpha: float = 0.1  # credible set at 90 %
     n_candidates: int = 2048
@@ -148,6 +165,9 @@ class BayesResult:
     history: list[dict[str, Any]]
     sample: list[dict[str, float]] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    # per target: noise sd, the confirmation's runs and half-width, the stopping band, whether
+    # the tolerance is resolved and the runs a match to it would need
+    resolution: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @property
     def confirmed(self) -> bool:
@@ -198,6 +218,11 @@ class BayesResult:
                 lines.append(f"  {name}: mean {r['mean']:.3f}, sd {r['sd']:.3f}, "
                              f"{100 * (1 - r['alpha']):g} % interval [{r['low']:.3f}, "
                              f"{r['high']:.3f}] vs target {r['target']:g}")
+        for name, r in self.resolution.items():
+            lines.append(f"Resolution {name}: noise sd {r['noise_sd']:.3g}; a "
+                         f"{r['confirmation_runs']}-run confirmation resolves +-"
+                         f"{r['half_width']:.3g} against the tolerance {r['tolerance']:g} "
+                         f"(a match to it needs about {r['runs_needed']} runs)")
         lines += [f"Warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 
@@ -211,6 +236,22 @@ def t_interval(values: Sequence[float], alpha: float = 0.05) -> tuple[float, flo
     sd = float(v.std(ddof=1))
     half = float(stats.t.ppf(1 - alpha / 2, v.size - 1)) * sd / math.sqrt(v.size)
     return mean, sd, mean - half, mean + half
+
+
+def confirmation_half_width(noise_sd: float, n: int, alpha: float = 0.05) -> float:
+    """Half-width of an ``n``-run Student-t ``100 (1 - alpha)`` % interval of the mean when the
+    runs scatter with sd ``noise_sd`` (the sample sd taken at that value)."""
+    return float(stats.t.ppf(1 - alpha / 2, n - 1)) * noise_sd / math.sqrt(n)
+
+
+def runs_to_resolve(noise_sd: float, tolerance: float, alpha: float = 0.05) -> int:
+    """Fewest replicates whose interval half-width (:func:`confirmation_half_width`) is within
+    ``tolerance``. The normal quantile bounds it from below; the t quantile only adds runs."""
+    z = float(stats.norm.ppf(1 - alpha / 2))
+    n0 = max(2, math.ceil((z * noise_sd / tolerance) ** 2))
+    n = np.arange(n0, n0 + 64)
+    ok = np.flatnonzero(stats.t.ppf(1 - alpha / 2, n - 1) * noise_sd / np.sqrt(n) <= tolerance)
+    return int(n[ok[0]]) if ok.size else int(n[-1])
 
 
 def within_probability(mu: NDArray[np.float64], sd: NDArray[np.float64],
@@ -241,6 +282,7 @@ class BayesCalibration:
             raise ValueError("max_simulations must allow the start design and a confirmation")
         self.observations: list[Observation] = []
         self._fit_cache: tuple[int, dict[str, GPSurrogate]] | None = None
+        self._round_sizes: dict[int, int] = {}  # confirmation batch -> its number of runs
         sob = qmc.Sobol(self.k, scramble=True, seed=s.seed)
         self.candidates = 2.0 * sob.random(s.n_candidates) - 1.0
         self.history: list[dict[str, Any]] = []
@@ -299,14 +341,17 @@ class BayesCalibration:
               self.targets}
         return x, ys
 
+    def _fit(self, observations: Sequence[Observation]) -> dict[str, GPSurrogate]:
+        x = np.array([o.coded for o in observations], dtype=float).reshape(-1, self.k)
+        return {t.name: GPSurrogate(self.k, seed=self.settings.seed).fit(
+            x, np.array([o.values[t.name] for o in observations])) for t in self.targets}
+
     def surrogates(self) -> dict[str, GPSurrogate]:
         """One fitted GP per target (cached until the next ``tell``)."""
         n = len(self.observations)
         if self._fit_cache is not None and self._fit_cache[0] == n:
             return self._fit_cache[1]
-        x, ys = self._arrays()
-        fitted = {t.name: GPSurrogate(self.k, seed=self.settings.seed).fit(x, ys[t.name])
-                  for t in self.targets}
+        fitted = self._fit(self.observations)
         self._fit_cache = (n, fitted)
         return fitted
 
@@ -356,18 +401,53 @@ class BayesCalibration:
         i = int(idx[np.argmin(((pool[idx] - r) ** 2).sum(1))])
         return pool[i], "nearest the reference among the most probable", float(p[i])
 
-    def _status_at(self, x: NDArray[np.float64]) -> tuple[float, dict[str, tuple[float, float]],
-                                                          bool]:
+    def confirmation_size(self, gps: Mapping[str, GPSurrogate], n_done: int) -> int:
+        """Runs for a confirmation chosen on the fits ``gps`` after ``n_done`` runs: the fewest,
+        from ``confirmation_runs`` up to ``max_confirmation_runs``, whose interval half-width
+        at the fitted noise is within every tolerance (the most when none is), and no more
+        than the budget has left."""
+        s = self.settings
+        n = s.confirmation_runs
+        while n < max(s.confirmation_runs, s.max_confirmation_runs) and any(
+                confirmation_half_width(gps[t.name].noise_sd_at(np.zeros((1, self.k)))[0], n,
+                                        s.alpha) > t.tolerance for t in self.targets):
+            n += 1
+        return min(n, s.max_simulations - n_done)
+
+    def resolution(self, gps: Mapping[str, GPSurrogate], n_runs: int) -> dict[str, dict[str, Any]]:
+        """What an ``n_runs`` confirmation can resolve, per target: the fitted noise sd, the
+        interval's half-width at it, the band the stopping rule uses (the larger of the
+        tolerance and that half-width) and the runs a match to the tolerance would need."""
+        out = {}
+        for t in self.targets:
+            sd = float(gps[t.name].noise_sd_at(np.zeros((1, self.k)))[0])
+            half = confirmation_half_width(sd, n_runs, self.settings.alpha)
+            out[t.name] = {"noise_sd": sd, "confirmation_runs": n_runs, "half_width": half,
+                           "tolerance": t.tolerance, "band": max(t.tolerance, half),
+                           "resolvable": bool(half <= t.tolerance),
+                           "runs_needed": runs_to_resolve(sd, t.tolerance, self.settings.alpha)}
+        return out
+
+    def _status_at(self, x: NDArray[np.float64], n_runs: int
+                   ) -> tuple[float, dict[str, tuple[float, float]], bool, float,
+                              dict[str, dict[str, Any]]]:
+        """At the coded point ``x``: P(within tolerance), the posterior (mean, sd) per target,
+        whether the stopping rule holds with an ``n_runs`` confirmation, P(within the band)
+        and the resolution. The rule: every posterior sd at most ``sd_stop`` times its band
+        and P(every mean within its band) at least ``p_stop``."""
         post = self.posterior(x[None, :])
-        p = 1.0
+        res = self.resolution(self.surrogates(), n_runs)
+        p, p_band = 1.0, 1.0
         pred = {}
         sd_ok = True
         for t in self.targets:
             mu, sd = post[t.name]
+            band = res[t.name]["band"]
             p *= float(within_probability(mu, sd, t)[0])
+            p_band *= float(within_probability(mu, sd, Target(t.name, t.value, band))[0])
             pred[t.name] = (float(mu[0]), float(sd[0]))
-            sd_ok = sd_ok and float(sd[0]) <= self.settings.sd_stop * t.tolerance
-        return p, pred, bool(p >= self.settings.p_stop and sd_ok)
+            sd_ok = sd_ok and float(sd[0]) <= self.settings.sd_stop * band
+        return p, pred, bool(p_band >= self.settings.p_stop and sd_ok), p_band, res
 
     # -- asking ----------------------------------------------------------------------------
     def _confirmation_rounds(self) -> list[list[Observation]]:
@@ -376,6 +456,15 @@ class BayesCalibration:
             if o.purpose == "confirmation":
                 rounds.setdefault(o.batch, []).append(o)
         return [rounds[b] for b in sorted(rounds)]
+
+    def _round_size(self, runs: list[Observation]) -> int:
+        """The runs the confirmation round ``runs`` was asked for: chosen, as ``ask`` chose
+        it, on the fit to the runs before that round (a rebuilt object gets the same)."""
+        b = runs[0].batch
+        if b not in self._round_sizes:
+            before = [o for o in self.observations if o.batch < b]
+            self._round_sizes[b] = self.confirmation_size(self._fit(before), len(before))
+        return self._round_sizes[b]
 
     def _next_batch(self) -> int:
         return 1 + max((o.batch for o in self.observations), default=-1)
@@ -407,7 +496,7 @@ class BayesCalibration:
             last_batch = last[0].batch
             later = any(o.batch > last_batch for o in self.observations)
             if not later:
-                if len(last) < s.confirmation_runs:
+                if len(last) < self._round_size(last):
                     return "confirmation"
                 if self.confirmation_of(last).confirmed:
                     return "confirmed"
@@ -427,28 +516,43 @@ class BayesCalibration:
         if st == "confirmation":
             last = self._confirmation_rounds()[-1]
             return [self._proposal(last[0].coded, "confirmation", last[0].batch)
-                    for _ in range(s.confirmation_runs - len(last))]
+                    for _ in range(self._round_size(last) - len(last))]
         batch = self._next_batch()
         x_rec, rule, _ = self.recommend()
-        p_rec, pred, stop = self._status_at(x_rec)
-        row = self._history_row(x_rec, p_rec, pred, stop)
+        n_conf = self.confirmation_size(self.surrogates(), self.n_simulations)
+        p_rec, pred, stop, p_band, res = self._status_at(x_rec, n_conf)
+        row = self._history_row(x_rec, p_rec, pred, stop, p_band, res)
         if not self.history or self.history[-1]["n_simulations"] != row["n_simulations"]:
             self.history.append(row)  # asking again on the same runs adds no step
-        room = s.max_simulations - self.n_simulations - s.confirmation_runs
+        room = s.max_simulations - self.n_simulations - n_conf
         searched = len({o.batch for o in self.observations if o.purpose == "search"})
         if (stop and searched >= s.min_search_batches) or room < 1:
-            return [self._proposal(x_rec, "confirmation", batch)
-                    for _ in range(s.confirmation_runs)]
+            self._round_sizes[batch] = n_conf
+            return [self._proposal(x_rec, "confirmation", batch) for _ in range(n_conf)]
         return [self._proposal(c, "search", batch) for c in self._batch(min(s.batch_size, room))]
 
-    def _warnings(self, status: str, p_rec: float, in_set: NDArray[np.bool_],
-                  confirmations: list[ConfirmationResult]) -> list[str]:
-        """What the verdict alone would hide: a stop forced by the budget, an empty set, a
-        confirmation interval too wide to tell a match from a miss."""
+    def _warnings(self, status: str, stop: bool, p_band: float, in_set: NDArray[np.bool_],
+                  confirmations: list[ConfirmationResult],
+                  res: dict[str, dict[str, Any]]) -> list[str]:
+        """What the verdict alone would hide: a stop forced by the budget, a tolerance the
+        noise leaves unresolved, an empty set, a confirmation interval too wide to tell a
+        match from a miss."""
+        s = self.settings
         out = []
-        if status != "running" and p_rec < self.settings.p_stop:
-            out.append(f"the budget ran out before the stopping rule was met (P {p_rec:.2f} "
-                       f"< {self.settings.p_stop:g} at the recommended point)")
+        if status != "running" and not stop:
+            out.append(f"the budget ran out before the stopping rule was met (P {p_band:.2f} "
+                       f"of lying within the band, needed {s.p_stop:g}, or a posterior sd "
+                       f"above {s.sd_stop:g} band at the recommended point)")
+        for name, r in res.items():
+            if not r["resolvable"]:
+                out.append(
+                    f"{name}: the noise (sd {r['noise_sd']:.3g}) leaves the tolerance "
+                    f"{r['tolerance']:g} unresolved: a {r['confirmation_runs']}-run "
+                    f"confirmation resolves +-{r['half_width']:.3g}, a match to +-"
+                    f"{r['tolerance']:g} would need about {r['runs_needed']} confirmation runs "
+                    f"(budget {s.max_simulations} in all); the search stopped on the band "
+                    f"+-{r['band']:.3g}, so a confirmed result shows agreement to that band, "
+                    "not a match to the tolerance")
         if not in_set.any():
             out.append("the credible set is empty: no setting in the box is predicted within "
                        "tolerance of every target")
@@ -462,12 +566,17 @@ class BayesCalibration:
         return out
 
     def _history_row(self, x: NDArray[np.float64], p: float,
-                     pred: dict[str, tuple[float, float]], stop: bool) -> dict[str, Any]:
+                     pred: dict[str, tuple[float, float]], stop: bool, p_band: float,
+                     res: dict[str, dict[str, Any]]) -> dict[str, Any]:
         row: dict[str, Any] = {"n_simulations": self.n_simulations, "probability": p,
-                               "stop": stop, "point": self.natural(x)}
+                               "probability_band": p_band, "stop": stop,
+                               "point": self.natural(x)}
         for t in self.targets:
             mu, sd = pred[t.name]
-            row[t.name] = {"distance": abs(mu - t.value), "sd": sd, "mean": mu}
+            r = res[t.name]
+            row[t.name] = {"distance": abs(mu - t.value), "sd": sd, "mean": mu,
+                           "band": r["band"], "noise_sd": r["noise_sd"],
+                           "confirmation_runs": r["confirmation_runs"]}
         return row
 
     def _batch(self, n: int) -> list[NDArray[np.float64]]:
@@ -478,12 +587,18 @@ class BayesCalibration:
             scales = np.minimum(scales, gp.length_scales)
         chosen: list[NDArray[np.float64]] = []
         penalty = np.ones(len(pool))
-        for _ in range(n):
+        replicate = n >= 2 and self.noise_df() < self.settings.min_noise_df
+        while len(chosen) < n:
             i = int(np.argmax(p * penalty))
-            chosen.append(pool[i])
+            chosen += [pool[i], pool[i]] if replicate and not chosen else [pool[i]]
             d2 = (((pool - pool[i]) / scales) ** 2).sum(1)
             penalty = penalty * (1.0 - np.exp(-0.5 * d2))
-        return chosen
+        return chosen[:n]
+
+    def noise_df(self) -> int:
+        """Degrees of freedom of the replicates' pure error (the fewest over the targets)."""
+        return min(gp.noise.pure_error_df if gp.noise else 0
+                   for gp in self.surrogates().values())
 
     # -- the answer ------------------------------------------------------------------------
     def result(self) -> BayesResult:
@@ -491,7 +606,13 @@ class BayesCalibration:
         st = self.state()
         status = st if st in ("confirmed", "not confirmed") else "running"
         x_rec, rule, _ = self.recommend()
-        p_rec, pred, _ = self._status_at(x_rec)
+        rounds = [r for r in self._confirmation_rounds() if len(r) >= self._round_size(r)]
+        confirmations = [self.confirmation_of(r) for r in rounds]
+        if status == "confirmed":  # the answer is the setting the confirmation verified
+            x_rec, rule = np.array(rounds[-1][0].coded), "the confirmed point"
+        n_conf = confirmations[-1].n if confirmations else self.confirmation_size(
+            self.surrogates(), 0)
+        p_rec, pred, stop, p_band, res = self._status_at(x_rec, n_conf)
         pool = self.candidates  # uniform over the box: the prior of the sample and the set
         p = self.probability(pool)
         in_set = self.in_credible_set(pool)
@@ -522,10 +643,9 @@ class BayesCalibration:
             effects.append({"name": f.name, "main_effect_range": rng_j,
                             "main_effect_range_q90": up_j, "length_scale": ls,
                             "no_effect": no_effect})
-        confirmations = [self.confirmation_of(r) for r in self._confirmation_rounds()
-                         if len(r) >= s.confirmation_runs]
         return BayesResult(
-            warnings=self._warnings(status, p_rec, in_set, confirmations),
+            warnings=self._warnings(status, stop, p_band, in_set, confirmations, res),
+            resolution=res,
             status=status, factors=[f.to_dict() for f in self.factors],
             targets=[t.__dict__.copy() for t in self.targets],
             n_simulations=self.n_simulations,

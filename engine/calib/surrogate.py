@@ -35,6 +35,13 @@ HETEROSCEDASTIC_P = 0.05
 # factor flatter than that, which would shrink the posterior sd where no run has been.
 LENGTH_SCALE_BOUNDS = (0.05, 5.0)
 NOISE_BOUNDS = (1e-6, 1.0)  # variance of the standardised response
+# The data's mean is not the response's mean level: with noise as large as the response's
+# spread the two differ by about noise / sqrt(n). A constant kernel term carries that
+# uncertainty into the posterior sd (an unknown constant mean with a normal prior, Rasmussen &
+# Williams 2006, sec. 2.7); without it a fit that reads the data as noise around a flat
+# response reports a posterior sd near zero everywhere. Its variance is fixed at one
+# (standardised units: one response sd), vague against the noise / sqrt(n) the data leave.
+MEAN_PRIOR_VAR = 1.0
 
 
 def one_blas_thread() -> Any:
@@ -117,8 +124,10 @@ class GPSurrogate:
             bartlett_p = float(stats.bartlett(*[Y[g] for g in testable]).pvalue)
         hetero = bartlett_p is not None and bartlett_p < HETEROSCEDASTIC_P and var_pe is not None
 
-        base = ConstantKernel(1.0, (1e-3, 1e3)) * Matern(
+        signal = ConstantKernel(1.0, (1e-3, 1e3)) * Matern(
             length_scale=np.ones(self.k), length_scale_bounds=LENGTH_SCALE_BOUNDS, nu=2.5)
+        # the unknown mean level: a constant with a fixed prior variance (one response sd)
+        base = signal + ConstantKernel(MEAN_PRIOR_VAR, constant_value_bounds="fixed")
         if hetero:
             assert var_pe is not None
             alpha = np.full(Y.size, var_pe)
@@ -151,8 +160,10 @@ class GPSurrogate:
 
     # -- reading ---------------------------------------------------------------------------
     def _signal_kernel(self) -> Any:
+        """The constant times Matern part of the fitted kernel ``(signal + mean) [+ noise]``."""
         k = self._gp.kernel_
-        return k if self.noise is not None and self.noise.mode == "heteroscedastic" else k.k1
+        hetero = self.noise is not None and self.noise.mode == "heteroscedastic"
+        return k.k1 if hetero else k.k1.k1
 
     @property
     def length_scales(self) -> NDArray[np.float64]:

@@ -65,7 +65,8 @@ def calibration_for(req: CalibrationCreate,
     factors = _factors(bs)
     settings = BayesSettings(
         n_start=bs.n_start, batch_size=bs.batch_size, max_simulations=bs.max_simulations,
-        confirmation_runs=bs.confirmation_runs, p_stop=bs.p_stop, sd_stop=bs.sd_stop,
+        confirmation_runs=bs.confirmation_runs,
+        max_confirmation_runs=bs.max_confirmation_runs, p_stop=bs.p_stop, sd_stop=bs.sd_stop,
         alpha=bs.alpha, seed=req.seed,
         reference=None if ref is None else {f.name: ref[f.name] for f in factors
                                             if f.name in ref})
@@ -208,7 +209,7 @@ def summary_of(value: dict[str, Any]) -> dict[str, Any]:
         "n_simulations": value.get("n_simulations"),
         "spread": value["equivalent_set"]["spread"],
         "no_effect": [f["name"] for f in value.get("factor_effects", []) if f["no_effect"]],
-        "warnings": value.get("warnings", [])}
+        "resolution": value.get("resolution", {}), "warnings": value.get("warnings", [])}
     if conf is not None:
         main = conf["per_target"].get(MAIN_RESPONSE, {})
         out["confirmation"] = {"observed_mean": main.get("mean"), "observed_sd": main.get("sd"),

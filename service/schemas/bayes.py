@@ -55,7 +55,9 @@ class BayesMethodSettings(_In):
     n_start: int | None = Field(None, ge=3, le=50, description="default: factors + 3")
     batch_size: int = Field(2, ge=1, le=8, description="runs per batch (one per worker)")
     max_simulations: int = Field(24, ge=6, le=200, description="confirmations included")
-    confirmation_runs: int = Field(3, ge=2, le=20)
+    confirmation_runs: int = Field(3, ge=2, le=20, description="the fewest a confirmation has")
+    max_confirmation_runs: int = Field(5, ge=2, le=20, description=(
+        "up to this many when the fitted noise needs them to resolve the tolerance"))
     p_stop: float = Field(0.9, gt=0, lt=1)
     sd_stop: float = Field(0.5, gt=0, le=2)
     alpha: float = Field(0.05, gt=0, lt=1, description="confirmation interval 100(1-alpha) %")
