@@ -327,9 +327,11 @@ def main(argv: list[str] | None = None) -> int:
             cpu, wall = time.process_time() - c0, time.perf_counter() - t0
             mean, sd, lo, hi = t_interval(out["angles"]) if out["angles"] else (math.nan,) * 4
             covers = bool(lo <= args.target <= hi)
-            truth = math.nan  # known for the synthetic stand-in: its noise-free mean there
-            if args.simulator == "surrogate-bbd" and out["point"]:
-                truth = surrogate_bbd_mean(out["point"]) - args.target
+            # known for the synthetic stand-in: its noise-free mean at the confirmation's
+            # setting (the last run's full parameter set), minus the target
+            truth = math.nan
+            if args.simulator == "surrogate-bbd" and out["angles"]:
+                truth = surrogate_bbd_mean(sim.runs[-1]["parameters"]) - args.target
             covers_truth = bool(lo <= args.target + truth <= hi) if math.isfinite(truth) else None
             made = {"simulator": args.simulator, "target": args.target,
                     "procedure_seed": 1_000_000 * s, "engine_version": ENGINE_VERSION,
