@@ -550,9 +550,8 @@ class BayesCalibration:
                     f"{r['tolerance']:g} unresolved: a {r['confirmation_runs']}-run "
                     f"confirmation resolves +-{r['half_width']:.3g}, a match to +-"
                     f"{r['tolerance']:g} would need about {r['runs_needed']} confirmation runs "
-                    f"(budget {s.max_simulations} in all); the search stopped on the band "
-                    f"+-{r['band']:.3g}, so a confirmed result shows agreement to that band, "
-                    "not a match to the tolerance")
+                    f"(budget {s.max_simulations} in all), so a confirmed result shows "
+                    f"agreement to about +-{r['half_width']:.3g}, not a match to the tolerance")
         if not in_set.any():
             out.append("the credible set is empty: no setting in the box is predicted within "
                        "tolerance of every target")
