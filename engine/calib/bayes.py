@@ -428,15 +428,18 @@ class BayesCalibration:
                            "runs_needed": runs_to_resolve(sd, t.tolerance, self.settings.alpha)}
         return out
 
-    def _status_at(self, x: NDArray[np.float64], n_runs: int
+    def _status_at(self, x: NDArray[np.float64], n_runs: int,
+                   gps: Mapping[str, GPSurrogate] | None = None
                    ) -> tuple[float, dict[str, tuple[float, float]], bool, float,
                               dict[str, dict[str, Any]]]:
         """At the coded point ``x``: P(within tolerance), the posterior (mean, sd) per target,
         whether the stopping rule holds with an ``n_runs`` confirmation, P(within the band)
-        and the resolution. The rule: every posterior sd at most ``sd_stop`` times its band
-        and P(every mean within its band) at least ``p_stop``."""
-        post = self.posterior(x[None, :])
-        res = self.resolution(self.surrogates(), n_runs)
+        and the resolution, on the fits ``gps`` (default: to every run). The rule: every
+        posterior sd at most ``sd_stop`` times its band and P(every mean within its band) at
+        least ``p_stop``."""
+        gps = self.surrogates() if gps is None else gps
+        post = {name: gp.predict(x[None, :]) for name, gp in gps.items()}
+        res = self.resolution(gps, n_runs)
         p, p_band = 1.0, 1.0
         pred = {}
         sd_ok = True
@@ -465,6 +468,13 @@ class BayesCalibration:
             before = [o for o in self.observations if o.batch < b]
             self._round_sizes[b] = self.confirmation_size(self._fit(before), len(before))
         return self._round_sizes[b]
+
+    def _asked_by_the_rule(self, runs: list[Observation]) -> bool:
+        """Whether the stopping rule held when the confirmation round ``runs`` was asked (on
+        the fit to the runs before it), rather than the budget forcing it."""
+        b = runs[0].batch
+        before = [o for o in self.observations if o.batch < b]
+        return self._status_at(np.array(runs[0].coded), len(runs), self._fit(before))[2]
 
     def _next_batch(self) -> int:
         return 1 + max((o.batch for o in self.observations), default=-1)
@@ -531,7 +541,7 @@ class BayesCalibration:
             return [self._proposal(x_rec, "confirmation", batch) for _ in range(n_conf)]
         return [self._proposal(c, "search", batch) for c in self._batch(min(s.batch_size, room))]
 
-    def _warnings(self, status: str, stop: bool, p_band: float, in_set: NDArray[np.bool_],
+    def _warnings(self, status: str, stop: bool, in_set: NDArray[np.bool_],
                   confirmations: list[ConfirmationResult],
                   res: dict[str, dict[str, Any]]) -> list[str]:
         """What the verdict alone would hide: a stop forced by the budget, a tolerance the
@@ -540,9 +550,9 @@ class BayesCalibration:
         s = self.settings
         out = []
         if status != "running" and not stop:
-            out.append(f"the budget ran out before the stopping rule was met (P {p_band:.2f} "
-                       f"of lying within the band, needed {s.p_stop:g}, or a posterior sd "
-                       f"above {s.sd_stop:g} band at the recommended point)")
+            out.append(f"the budget ran out before the stopping rule was met (P of lying "
+                       f"within the band below {s.p_stop:g}, or a posterior sd above "
+                       f"{s.sd_stop:g} band, when the confirmation was asked)")
         for name, r in res.items():
             if not r["resolvable"]:
                 out.append(
@@ -642,8 +652,10 @@ class BayesCalibration:
             effects.append({"name": f.name, "main_effect_range": rng_j,
                             "main_effect_range_q90": up_j, "length_scale": ls,
                             "no_effect": no_effect})
+        if rounds:  # the rule is judged when the last confirmation was asked, not after it
+            stop = self._asked_by_the_rule(rounds[-1])
         return BayesResult(
-            warnings=self._warnings(status, stop, p_band, in_set, confirmations, res),
+            warnings=self._warnings(status, stop, in_set, confirmations, res),
             resolution=res,
             status=status, factors=[f.to_dict() for f in self.factors],
             targets=[t.__dict__.copy() for t in self.targets],
