@@ -29,8 +29,9 @@ def bayes_body(args: argparse.Namespace) -> dict[str, Any]:
         settings["tolerance"] = args.tolerance
     if args.max_simulations is not None:
         settings["max_simulations"] = args.max_simulations
-    if args.demo:
-        settings["confirmation_runs"] = min(args.confirmation_replicates, 3)
+    if args.demo:  # a demo confirms with 3 runs whatever the noise (at most 3, not 3 to 5)
+        settings["confirmation_runs"] = settings["max_confirmation_runs"] = min(
+            args.confirmation_replicates, 3)
     return {"method": "bayes", "bayes": settings}
 
 
