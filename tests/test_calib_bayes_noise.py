@@ -98,3 +98,16 @@ def test_few_replicate_df_make_the_batch_a_replicate_pair_and_a_rebuilt_object_a
         again.tell({"coded": o.coded, "purpose": o.purpose, "batch": o.batch}, o.values)
     rest = again.ask()
     assert len(rest) == len(batch) - 1 and {p.purpose for p in rest} == {"confirmation"}
+
+
+def test_the_plots_show_the_band_the_stopping_rule_works_to(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from engine.calib.plots import convergence_figure, save_all
+
+    cal, result = calibrate(QUICK_NOISE_SD, range(1))[0]
+    labels = [line.get_label() for ax in convergence_figure(result).axes for line in ax.lines]
+    assert "stop: sd <= band / 2 (y)" in labels and "within the band" in labels
+    files = save_all(cal, result, tmp_path)
+    assert len(files) == 3 and all(f.stat().st_size > 10_000 for f in files)

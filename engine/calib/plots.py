@@ -113,25 +113,34 @@ def equivalent_set_figure(result: BayesResult | Mapping[str, Any],
 
 
 def convergence_figure(result: BayesResult | Mapping[str, Any]) -> Figure:
-    """Per search step: the recommended point's |predicted - target| and posterior sd (in
-    units of the tolerance) and its probability of lying within the tolerance."""
+    """Per search step, at the recommended point: |predicted - target| and the posterior sd in
+    units of the tolerance, with the band the stopping rule works to (the tolerance, or the
+    half-width a confirmation resolves at the fitted noise when that is wider: sd must fall to
+    half of it), and the probabilities of lying within the tolerance and within the band."""
     r = result.to_dict() if isinstance(result, BayesResult) else dict(result)
     hist = r["history"]
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.8))
     n = [h["n_simulations"] for h in hist]
     for t in r["targets"]:
-        d = [h[t["name"]]["distance"] / t["tolerance"] for h in hist]
-        s = [h[t["name"]]["sd"] / t["tolerance"] for h in hist]
-        ax1.plot(n, d, "o-", label=f"|mean - target| / tol ({t['name']})")
-        ax1.plot(n, s, "s--", label=f"posterior sd / tol ({t['name']})")
+        rows = [h[t["name"]] for h in hist]
+        tol = t["tolerance"]
+        ax1.plot(n, [q["distance"] / tol for q in rows], "o-",
+                 label=f"|mean - target| / tol ({t['name']})")
+        ax1.plot(n, [q["sd"] / tol for q in rows], "s--", label=f"posterior sd / tol ({t['name']})")
+        if all("band" in q for q in rows):
+            ax1.plot(n, [0.5 * q["band"] / tol for q in rows], ":", color="black",
+                     label=f"stop: sd <= band / 2 ({t['name']})")
     ax1.axhline(1.0, color="grey", lw=0.8)
     ax1.set_xlabel("simulations so far")
     ax1.legend(fontsize=8)
-    ax2.plot(n, [h["probability"] for h in hist], "o-")
+    ax2.plot(n, [h["probability"] for h in hist], "o-", label="within the tolerance")
+    if all("probability_band" in h for h in hist):
+        ax2.plot(n, [h["probability_band"] for h in hist], "s--", label="within the band")
     ax2.axhline(0.9, color="grey", lw=0.8, ls="--")
     ax2.set_ylim(0, 1.02)
     ax2.set_xlabel("simulations so far")
-    ax2.set_ylabel("P(within tolerance) at the recommended point")
+    ax2.set_ylabel("P at the recommended point")
+    ax2.legend(fontsize=8)
     return fig
 
 
