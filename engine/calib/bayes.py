@@ -63,6 +63,7 @@ from scipy import stats
 from scipy.stats import qmc
 
 from engine.calib.surrogate import GPSurrogate
+from engine.doe.confirm import confirmation_half_width
 from engine.doe.designs import latin_hypercube
 from engine.doe.factors import Factor, as_factors
 from engine.doe.jsonsafe import json_safe
@@ -234,14 +235,8 @@ def t_interval(values: Sequence[float], alpha: float = 0.05) -> tuple[float, flo
     if v.size < 2:
         return mean, math.nan, -math.inf, math.inf
     sd = float(v.std(ddof=1))
-    half = float(stats.t.ppf(1 - alpha / 2, v.size - 1)) * sd / math.sqrt(v.size)
+    half = confirmation_half_width(sd, v.size, alpha)
     return mean, sd, mean - half, mean + half
-
-
-def confirmation_half_width(noise_sd: float, n: int, alpha: float = 0.05) -> float:
-    """Half-width of an ``n``-run Student-t ``100 (1 - alpha)`` % interval of the mean when the
-    runs scatter with sd ``noise_sd`` (the sample sd taken at that value)."""
-    return float(stats.t.ppf(1 - alpha / 2, n - 1)) * noise_sd / math.sqrt(n)
 
 
 def runs_to_resolve(noise_sd: float, tolerance: float, alpha: float = 0.05) -> int:

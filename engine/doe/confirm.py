@@ -23,6 +23,12 @@ from engine.doe.jsonsafe import json_safe
 from engine.doe.model import FittedModel
 
 
+def confirmation_half_width(sd: float, n: int, alpha: float = 0.05) -> float:
+    """Half-width of an ``n``-run Student-t ``100 (1 - alpha)`` % interval of the mean when the
+    runs scatter with sd ``sd`` (the sample sd taken at that value)."""
+    return float(stats.t.ppf(1.0 - alpha / 2.0, n - 1)) * sd / math.sqrt(n)
+
+
 @dataclass(frozen=True)
 class Confirmation:
     """Result of :func:`confirm` (all values in response units except where noted)."""
@@ -51,8 +57,7 @@ class Confirmation:
         """The runs' own Student-t interval of their mean (None for a single run)."""
         if self.n < 2 or not math.isfinite(self.observed_sd):
             return None
-        half = stats.t.ppf(1.0 - self.alpha / 2.0, self.n - 1) * self.observed_sd / math.sqrt(
-            self.n)
+        half = confirmation_half_width(self.observed_sd, self.n, self.alpha)
         return self.observed_mean - half, self.observed_mean + half
 
     @property
