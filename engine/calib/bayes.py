@@ -2,9 +2,10 @@
 
 The procedure (docs/calibration.md gives the reasoning):
 
-1. start: the design centre run twice, so that the first fit already sees a replicate, and a
-   maximin Latin hypercube of ``n_start - 2`` points (``engine.doe.designs.latin_hypercube`` for
-   engine parameters; scipy's discrepancy-optimised one for other factors);
+1. start: the design centre run twice, so that the first fit already sees a replicate, and the
+   corners of a two-level orthogonal array (for three factors the half fraction 2^(3-1): the
+   extremes of every pair of factors, so a monotone response is bracketed from the start);
+   a maximin Latin hypercube fills any start runs left, or serves alone past 23 factors;
 2. search, in batches of ``batch_size`` (one run per worker): fit one GP per observable; the
    acquisition is the probability that the mean response lies within the tolerance of the target,
    ``p(x) = prod_j P(|f_j(x) - t_j| < tol_j)`` (the product: the observables' GPs are
@@ -87,7 +88,7 @@ class Target:
 
 @dataclass(frozen=True)
 class BayesSettings:
-    n_start: int | None = None  # default: k + 3 (the centre twice and an LHS of k + 2)
+    n_start: int | None = None  # default: the centre twice and a two-level array (start_size)
     centre_runs: int = 2  # replicates of the centre in the start
     batch_size: int = 2
     max_simulations: int = 24  # every run counts, confirmations included
@@ -113,7 +114,12 @@ class BayesSettings:
     seed: int = 0
 
     def start_size(self, k: int) -> int:
-        return self.n_start if self.n_start is not None else k + 3
+        """Runs of the start: ``n_start``, or the centre runs plus the two-level array's
+        (k + 3 for k = 1 or 3; 6 for k = 2; 14 for 8 factors), or k + 3 past 23 factors."""
+        if self.n_start is not None:
+            return self.n_start
+        m = two_level_runs(k)
+        return self.centre_runs + m if m else k + 3
 
 
 @dataclass(frozen=True)
@@ -228,6 +234,38 @@ class BayesResult:
         return "\n".join(lines)
 
 
+#: Run counts of the saturated two-level orthogonal arrays used for a start: Sylvester's
+#: Hadamard matrices (2, 4, 8, 16) and the Plackett-Burman designs (12, 20, 24).
+TWO_LEVEL_RUNS = (2, 4, 8, 12, 16, 20, 24)
+
+
+def two_level_runs(k: int) -> int | None:
+    """Rows of the smallest two-level orthogonal array with ``k`` factor columns (None past
+    23 factors)."""
+    return next((m for m in TWO_LEVEL_RUNS if m >= k + 1), None)
+
+
+def two_level_array(k: int, seed: int = 0) -> NDArray[np.float64] | None:
+    """A resolution III two-level orthogonal array for ``k`` factors: the corners of the box,
+    every factor at -1 and +1 equally often and every column orthogonal to the others (for
+    k = 3: the half fraction 2^(3-1), four corners of which every pair of factors shows all
+    four combinations). Each column's sign is drawn from ``seed``, which picks one of the
+    array's equivalent fractions. None past 23 factors."""
+    m = two_level_runs(k)
+    if m is None:
+        return None
+    if m & (m - 1) == 0:  # a power of two
+        from scipy.linalg import hadamard
+
+        a = hadamard(m).astype(float)[:, 1:k + 1]
+    else:
+        from engine.doe.designs import plackett_burman_matrix
+
+        a = plackett_burman_matrix(m)[:, :k]
+    signs = np.where(np.random.default_rng(seed).random(k) < 0.5, -1.0, 1.0)
+    return a * signs
+
+
 def t_interval(values: Sequence[float], alpha: float = 0.05) -> tuple[float, float, float, float]:
     """Mean, sd (ddof 1) and the Student-t ``100 (1 - alpha)`` % interval of the mean."""
     v = np.asarray(values, dtype=float)
@@ -297,17 +335,28 @@ class BayesCalibration:
 
     # -- data ------------------------------------------------------------------------------
     def start_design(self) -> NDArray[np.float64]:
-        """The start's coded points: the centre twice, then a maximin LHS."""
-        n = self.settings.start_size(self.k)
-        nc = self.settings.centre_runs
-        if all(f.known for f in self.factors):
-            lhs = latin_hypercube(self.factors, n_runs=max(n - nc, 2), seed=self.settings.seed,
-                                  candidates=200).coded
-        else:  # engine.doe's designs make parameter sets, so they need engine names
-            lhs = 2.0 * qmc.LatinHypercube(self.k, optimization="random-cd",
-                                           seed=self.settings.seed).random(max(n - nc, 2)) - 1.0
-        pts = np.vstack([np.zeros((nc, self.k)), lhs])
-        return pts[:n]
+        """The start's coded points: the centre ``centre_runs`` times, then the corners of a
+        two-level orthogonal array (:func:`two_level_array`, its columns' signs drawn by the
+        seed), then a maximin LHS for any runs left. Without room for the array, the LHS
+        alone."""
+        s = self.settings
+        n = s.start_size(self.k)
+        nc = s.centre_runs
+        rest = max(n - nc, 0)
+        corners = two_level_array(self.k, s.seed)
+        if corners is None or len(corners) > rest:
+            corners = np.zeros((0, self.k))
+        n_lhs = rest - len(corners)
+        parts = [np.zeros((nc, self.k)), corners]
+        if n_lhs > 0:
+            if all(f.known for f in self.factors):
+                lhs = latin_hypercube(self.factors, n_runs=max(n_lhs, 2), seed=s.seed,
+                                      candidates=200).coded
+            else:  # engine.doe's designs make parameter sets, so they need engine names
+                lhs = 2.0 * qmc.LatinHypercube(self.k, optimization="random-cd",
+                                               seed=s.seed).random(max(n_lhs, 2)) - 1.0
+            parts.append(lhs[:n_lhs])
+        return np.vstack(parts)[:n]
 
     def tell(self, proposal: Proposal | Mapping[str, Any],
              values: Mapping[str, float]) -> None:

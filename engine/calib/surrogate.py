@@ -13,8 +13,11 @@ The noise term comes from the data:
   variances differ. If they do (p < 0.05) the noise is heteroscedastic: each replicated point gets
   its own variance (shrunk towards the pooled one by their degrees of freedom), the others the
   pooled variance, passed to the GP as a per-point ``alpha``;
-- otherwise the noise is one variance, a ``WhiteKernel`` fitted by maximum likelihood together
-  with the kernel (replicates then inform it through the likelihood itself).
+- otherwise the noise is one variance, a ``WhiteKernel``: fixed at the pooled pure-error
+  variance once the replicates give it on at least ``PURE_ERROR_MIN_DF`` degrees of freedom
+  (an unbiased estimate, the one the response-surface ANOVA uses), fitted by maximum likelihood
+  together with the kernel before that. The likelihood's estimate runs low on a few runs: it
+  reads part of the scatter as a wiggle of the response (docs/calibration.md).
 """
 
 from __future__ import annotations
@@ -35,6 +38,11 @@ HETEROSCEDASTIC_P = 0.05
 # factor flatter than that, which would shrink the posterior sd where no run has been.
 LENGTH_SCALE_BOUNDS = (0.05, 5.0)
 NOISE_BOUNDS = (1e-6, 1.0)  # variance of the standardised response
+# From this many degrees of freedom of pure error on, the noise variance is the replicates'
+# pooled variance rather than the likelihood's fit (on an emulator of quick with noise sd 1.94
+# the fit read 0.17-1.85 on 6-16 runs; the pooled variance is unbiased, and on 3 df its sd
+# lies within 0.34-1.61 times the truth with probability 0.9)
+PURE_ERROR_MIN_DF = 3
 # The data's mean is not the response's mean level: with noise as large as the response's
 # spread the two differ by about noise / sqrt(n). A constant kernel term carries that
 # uncertainty into the posterior sd (an unknown constant mean with a normal prior, Rasmussen &
@@ -56,12 +64,13 @@ def one_blas_thread() -> Any:
 class NoiseEstimate:
     """What the data say about the run-to-run scatter (response units)."""
 
-    mode: str  # "homoscedastic" (WhiteKernel, ML) or "heteroscedastic" (per-point alpha)
-    sd: float  # the model's noise sd (ML, or pooled pure error when heteroscedastic)
+    mode: str  # "homoscedastic" (one WhiteKernel variance) or "heteroscedastic" (per point)
+    sd: float  # the model's noise sd (pooled pure error, or ML before the replicates suffice)
     pure_error_sd: float | None  # pooled sd of the replicate groups
     pure_error_df: int
     bartlett_p: float | None  # equal variances across replicate groups (None: not testable)
     group_sd: list[float]  # sd of each replicate group (ddof 1)
+    source: str = "likelihood"  # of the homoscedastic variance: "pure error" or "likelihood"
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -137,6 +146,9 @@ class GPSurrogate:
                 alpha[g] = (dfg * vg + df_pe * var_pe) / (dfg + df_pe)
             kernel = base
             alpha_z: NDArray[np.float64] | float = alpha / self._scale**2
+        elif var_pe is not None and df_pe >= PURE_ERROR_MIN_DF and var_pe > 0:
+            kernel = base + WhiteKernel(var_pe / self._scale**2, noise_level_bounds="fixed")
+            alpha_z = 1e-10
         else:
             kernel = base + WhiteKernel(0.1, NOISE_BOUNDS)
             alpha_z = 1e-10
@@ -147,7 +159,8 @@ class GPSurrogate:
             warnings.simplefilter("ignore")  # hyperparameters at a bound: reported, not fatal
             gp.fit(X, z)
         self._gp = gp
-        if hetero:
+        pooled = not hetero and var_pe is not None and df_pe >= PURE_ERROR_MIN_DF and var_pe > 0
+        if hetero or pooled:
             assert var_pe is not None
             noise_sd = math.sqrt(var_pe)
         else:
@@ -155,7 +168,8 @@ class GPSurrogate:
         self.noise = NoiseEstimate(
             mode="heteroscedastic" if hetero else "homoscedastic", sd=noise_sd,
             pure_error_sd=None if var_pe is None else math.sqrt(var_pe), pure_error_df=df_pe,
-            bartlett_p=bartlett_p, group_sd=group_sd)
+            bartlett_p=bartlett_p, group_sd=group_sd,
+            source="pure error" if hetero or pooled else "likelihood")
         return self
 
     # -- reading ---------------------------------------------------------------------------
