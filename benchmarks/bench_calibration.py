@@ -28,6 +28,12 @@ Simulators (``--simulator``):
 - ``quick``: ``engine.api.run_stacking_angle`` on the quick preset, the study's measured
   parameters for everything that is not a factor (300 nuts generated, overflow protocol: about
   25-30 s of CPU a run on one core);
+- ``quick-emulator``: a GP fitted to the stored ``quick`` runs of this benchmark (the rows in
+  ``benchmarks/results/quick_*.jsonl`` that varied only the three bayes factors, 210 runs),
+  its mean plus Gaussian noise of the runs' pooled pure-error sd (about 1.9 deg): seconds a
+  seed, for trying a procedure change over tens of seeds before spending real runs on it. On
+  it the target lies in the box's low corner (the emulator's minimum is about 39.1 deg at the
+  lowest static and rolling friction), as on ``quick`` itself;
 - ``surrogate-bbd``: a stated synthetic stand-in, the study's reduced Box-Behnken equation
   ``40.25 + 2.28 A + 0.57 B + 0.44 C + 0.62 A^2 - 0.73 B^2`` (A, B, C: nut-nut static friction,
   nut-nut rolling friction and nut-steel restitution coded on the study's Box-Behnken ranges
@@ -124,7 +130,50 @@ def quick(parameters: Mapping[str, float], seed: int) -> tuple[float, dict[str, 
                                 "model_spec": r.model_spec}
 
 
-SIMULATORS: dict[str, Simulator] = {"surrogate-bbd": surrogate_bbd_with(), "quick": quick}
+EMULATOR_ROWS = ("quick_bayes.jsonl", "quick_bayes2.jsonl", "quick_rsm.jsonl")
+_emulator: list[Any] = []  # the fitted GP, made on first use
+
+
+def quick_emulator_gp() -> Any:
+    """A GP (``engine.calib.surrogate.GPSurrogate``) fitted to every stored ``quick`` run in
+    ``benchmarks/results`` (EMULATOR_ROWS) that varied only the three bayes factors, inside
+    their box; its noise sd is the pooled pure error of those runs' replicates."""
+    if not _emulator:
+        from engine.calib.surrogate import GPSurrogate
+
+        names = [f.name for f in BAYES_FACTORS]
+        x, y = [], []
+        for row in load_rows([ROOT / "benchmarks" / "results" / n for n in EMULATOR_ROWS]):
+            for run in row["runs"]:
+                p = run["parameters"]
+                others = all(abs(p[k] - v) < 1e-9 for k, v in STUDY_MEASURED.items()
+                             if k not in names)
+                inside = all(f.low - 1e-9 <= p[f.name] <= f.high + 1e-9 for f in BAYES_FACTORS)
+                if others and inside:
+                    x.append([f.to_coded(float(p[f.name])) for f in BAYES_FACTORS])
+                    y.append(float(run["response"]))
+        _emulator.append(GPSurrogate(len(names), seed=0).fit(np.array(x), np.array(y)))
+        _emulator.append(len(y))
+    return _emulator[0]
+
+
+def quick_emulator_mean(parameters: Mapping[str, float]) -> float:
+    x = np.array([[f.to_coded(float(parameters[f.name])) for f in BAYES_FACTORS]])
+    return float(quick_emulator_gp().predict(x)[0][0])
+
+
+def quick_emulator(parameters: Mapping[str, float], seed: int) -> tuple[float, dict[str, Any]]:
+    gp = quick_emulator_gp()
+    noise = float(gp.noise.sd)
+    y = quick_emulator_mean(parameters) + np.random.default_rng(seed).normal(0.0, noise)
+    return float(y), {"noise_sd": noise, "emulator_runs": _emulator[1]}
+
+
+SIMULATORS: dict[str, Simulator] = {"surrogate-bbd": surrogate_bbd_with(), "quick": quick,
+                                    "quick-emulator": quick_emulator}
+# the noise-free mean of the synthetic simulators, for the true error at the returned point
+TRUE_MEANS: dict[str, Callable[[Mapping[str, float]], float]] = {
+    "surrogate-bbd": surrogate_bbd_mean, "quick-emulator": quick_emulator_mean}
 
 
 class Counter:
@@ -330,8 +379,8 @@ def main(argv: list[str] | None = None) -> int:
             # known for the synthetic stand-in: its noise-free mean at the confirmation's
             # setting (the last run's full parameter set), minus the target
             truth = math.nan
-            if args.simulator == "surrogate-bbd" and out["angles"]:
-                truth = surrogate_bbd_mean(sim.runs[-1]["parameters"]) - args.target
+            if args.simulator in TRUE_MEANS and out["angles"]:
+                truth = TRUE_MEANS[args.simulator](sim.runs[-1]["parameters"]) - args.target
             covers_truth = bool(lo <= args.target + truth <= hi) if math.isfinite(truth) else None
             made = {"simulator": args.simulator, "target": args.target,
                     "procedure_seed": 1_000_000 * s, "engine_version": ENGINE_VERSION,

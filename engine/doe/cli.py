@@ -20,15 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-from engine.doe.designs import (
-    Design,
-    box_behnken,
-    central_composite,
-    fractional_factorial,
-    full_factorial,
-    latin_hypercube,
-    plackett_burman,
-)
+from engine.doe.designs import Design, make_design
 from engine.doe.errors import DoeError
 from engine.doe.factors import Factor
 from engine.doe.jsonsafe import json_safe
@@ -219,40 +211,14 @@ def build_design(args: argparse.Namespace) -> Design:
     fixed = dict(parse_assignment(t) for t in args.fixed)
     seed = _opt_int("--seed", args.seed)
     replicates = _int("--replicates", args.replicates, 1)
-    common: dict[str, Any] = {"seed": seed, "fixed": fixed, "replicates": replicates}
-    if kind == "plackett-burman":
-        return plackett_burman(factors, n_runs=_int("--runs", args.runs, 12), **common)
-    if kind == "box-behnken":
-        return box_behnken(factors, center=_int("--center", args.center, 5), **common)
-    if kind == "central-composite":
-        return central_composite(
-            factors,
-            variant=args.variant,
-            center=_opt_int("--center", args.center),
-            fraction=_int("--fraction", args.fraction, 0),
-            **common,
-        )
-    if kind == "full-factorial":
-        return full_factorial(
-            factors,
-            levels=_int("--levels", args.levels, 2),
-            center=_int("--center", args.center, 0),
-            **common,
-        )
-    if kind == "fractional-factorial":
-        return fractional_factorial(
-            factors,
-            fraction=_int("--fraction", args.fraction, 1),
-            generators=args.generator,
-            center=_int("--center", args.center, 0),
-            **common,
-        )
     runs = _opt_int("--runs", args.runs)
-    if runs is None:
+    if kind == "latin-hypercube" and runs is None:
         raise DoeError("--runs", "a Latin hypercube needs --runs N")
-    return latin_hypercube(
-        factors, n_runs=runs, seed=0 if seed is None else seed, fixed=fixed, replicates=replicates
-    )
+    return make_design(kind, factors, n_runs=runs, center=_opt_int("--center", args.center),
+                       levels=_int("--levels", args.levels, 2), variant=args.variant,
+                       fraction=_opt_int("--fraction", args.fraction),
+                       generators=args.generator, seed=seed, fixed=fixed,
+                       replicates=replicates)
 
 
 def _design(args: argparse.Namespace) -> int:

@@ -720,3 +720,46 @@ def latin_hypercube(
         info={"candidates": candidates, "min_distance_coded": float(best_d)},
         point_types=["interior"] * n_runs,
     )
+
+
+DESIGN_KINDS = ("plackett-burman", "box-behnken", "central-composite", "full-factorial",
+                "fractional-factorial", "latin-hypercube")
+
+
+def make_design(
+    kind: str,
+    factors: Sequence[Factor],
+    *,
+    n_runs: int | None = None,
+    center: int | None = None,
+    levels: int = 2,
+    variant: str = "face",
+    fraction: int | None = None,
+    generators: Sequence[str] | None = None,
+    seed: int | None = None,
+    fixed: Mapping[str, float] | None = None,
+    replicates: int = 1,
+) -> Design:
+    """The named design (one of ``DESIGN_KINDS``) with the defaults that the REST API and the
+    command line share: Plackett-Burman 12 runs, Box-Behnken 5 centre points, no centre points
+    for the factorials, a central composite's own centre count and full core, a 2^(k-1)
+    fractional factorial. Options a kind does not use are ignored; a Latin hypercube needs
+    ``n_runs``."""
+    common: dict[str, Any] = {"seed": seed, "fixed": fixed, "replicates": replicates}
+    if kind == "plackett-burman":
+        return plackett_burman(factors, n_runs=12 if n_runs is None else n_runs, **common)
+    if kind == "box-behnken":
+        return box_behnken(factors, center=5 if center is None else center, **common)
+    if kind == "central-composite":
+        return central_composite(factors, variant=variant, center=center,
+                                 fraction=fraction or 0, **common)
+    if kind == "full-factorial":
+        return full_factorial(factors, levels=levels, center=center or 0, **common)
+    if kind == "fractional-factorial":
+        return fractional_factorial(factors, fraction=1 if fraction is None else fraction,
+                                    generators=generators, center=center or 0, **common)
+    if kind == "latin-hypercube":
+        if n_runs is None:
+            raise DoeError("n_runs", "a Latin hypercube needs n_runs (2 or more runs)")
+        return latin_hypercube(factors, n_runs=n_runs, **{**common, "seed": seed or 0})
+    raise DoeError("design", f"unknown design {kind!r}; use one of {', '.join(DESIGN_KINDS)}")

@@ -12,15 +12,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from engine.doe.ascent import AscentPlan, steepest_ascent
-from engine.doe.designs import (
-    Design,
-    box_behnken,
-    central_composite,
-    fractional_factorial,
-    full_factorial,
-    latin_hypercube,
-    plackett_burman,
-)
+from engine.doe.designs import Design, make_design
 from engine.doe.errors import DoeError
 from engine.doe.factors import Factor, as_factors, coded_matrix
 from engine.params import ParameterError
@@ -109,30 +101,13 @@ def plan_study(session: Session, body: StudyCreate) -> tuple[list[PlannedRun], d
         return runs, info
     factors = _factors(body.factors)
     fixed = {k: v for k, v in base.items() if k not in {f.name for f in factors}}
-    common: dict[str, Any] = {"seed": body.design_seed, "fixed": fixed,
-                              "replicates": body.replicates}
-    kind = body.design
-    if kind == "plackett-burman":
-        design = plackett_burman(factors, n_runs=body.n_runs or 12, **common)
-    elif kind == "box-behnken":
-        design = box_behnken(factors, center=5 if body.center is None else body.center, **common)
-    elif kind == "central-composite":
-        design = central_composite(factors, variant=body.variant, center=body.center, **common)
-    elif kind == "full-factorial":
-        design = full_factorial(factors, levels=body.levels, center=body.center or 0, **common)
-    elif kind == "fractional-factorial":
-        design = fractional_factorial(factors, fraction=body.fraction,
-                                      generators=body.generators, center=body.center or 0,
-                                      **common)
-    elif kind == "latin-hypercube":
-        if body.n_runs is None:
-            raise InvalidInput("n_runs", "a Latin hypercube needs n_runs")
-        design = latin_hypercube(factors, n_runs=body.n_runs,
-                                 **{**common, "seed": body.design_seed or 0})
-    elif kind == "table":
+    if body.design == "table":
         design = _table_design(factors, body.table, fixed, body.replicates)
-    else:  # pragma: no cover - the schema's Literal forbids it
-        raise InvalidInput("design", f"unknown design {kind!r}")
+    else:
+        design = make_design(body.design, factors, n_runs=body.n_runs, center=body.center,
+                             levels=body.levels, variant=body.variant, fraction=body.fraction,
+                             generators=body.generators, seed=body.design_seed, fixed=fixed,
+                             replicates=body.replicates)
     _check_size(body, len(design.coded))
     return _from_design(design), {"kind": "design", "design": design.to_dict()}
 

@@ -122,7 +122,9 @@ class StudyCreate(_In):
     n_runs: json_int(ge=2, le=500) | None = Field(
         None, description="Plackett-Burman / LHS runs")
     variant: Literal["face", "rotatable", "inscribed"] = "face"
-    fraction: JsonInt = Field(1, ge=1, le=10)
+    fraction: json_int(ge=1, le=10) | None = Field(
+        None, description="p of a 2^(k-p) core: fractional factorial (default 1), central "
+                          "composite (default: the full factorial core)")
     generators: list[Annotated[str, Field(max_length=40)]] | None = Field(None, max_length=20)
     levels: JsonInt = Field(2, ge=2, le=5, description="levels of a full factorial")
     path: PathSpec | None = None
