@@ -62,6 +62,7 @@ import statistics
 import subprocess
 import sys
 import time
+import warnings
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -135,11 +136,16 @@ _emulator: list[Any] = []  # the fitted GP, made on first use
 
 
 def quick_emulator_gp() -> Any:
-    """A GP (``engine.calib.surrogate.GPSurrogate``) fitted to every stored ``quick`` run in
-    ``benchmarks/results`` (EMULATOR_ROWS) that varied only the three bayes factors, inside
-    their box; its noise sd is the pooled pure error of those runs' replicates."""
+    """A scikit-learn GP fitted to every stored ``quick`` run in ``benchmarks/results``
+    (EMULATOR_ROWS) that varied only the three bayes factors, inside their box. It is built
+    here, not with ``engine.calib``, so that the emulator stays the same whatever version of
+    the procedure runs on it: a constant times an anisotropic Matern 5/2 kernel on the coded
+    factors, fitted by maximum likelihood, plus a white-noise term fixed at the runs' pooled
+    pure-error variance (the replicate groups: runs at the same setting)."""
     if not _emulator:
-        from engine.calib.surrogate import GPSurrogate
+        from sklearn.exceptions import ConvergenceWarning
+        from sklearn.gaussian_process import GaussianProcessRegressor
+        from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
 
         names = [f.name for f in BAYES_FACTORS]
         x, y = [], []
@@ -152,21 +158,37 @@ def quick_emulator_gp() -> Any:
                 if others and inside:
                     x.append([f.to_coded(float(p[f.name])) for f in BAYES_FACTORS])
                     y.append(float(run["response"]))
-        _emulator.append(GPSurrogate(len(names), seed=0).fit(np.array(x), np.array(y)))
-        _emulator.append(len(y))
+        xa, ya = np.array(x), np.array(y)
+        groups: dict[tuple[float, ...], list[float]] = {}
+        for xi, yi in zip(xa, ya):
+            groups.setdefault(tuple(np.round(xi, 9)), []).append(float(yi))
+        ss = sum(float(np.sum((np.array(g) - np.mean(g)) ** 2)) for g in groups.values())
+        df = sum(len(g) - 1 for g in groups.values())
+        noise_var = ss / df
+        scale = float(np.std(ya))
+        kernel = (ConstantKernel(1.0, (1e-2, 1e2))
+                  * Matern(length_scale=np.ones(len(names)), length_scale_bounds=(0.05, 5.0),
+                           nu=2.5)
+                  + WhiteKernel(noise_var / scale**2, noise_level_bounds="fixed"))
+        with warnings.catch_warnings():  # e's length-scale sits at its cap: nearly flat
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            gp = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=4,
+                                          random_state=0).fit(xa, ya)
+        _emulator.extend([gp, len(ya), math.sqrt(noise_var), df])
     return _emulator[0]
 
 
 def quick_emulator_mean(parameters: Mapping[str, float]) -> float:
     x = np.array([[f.to_coded(float(parameters[f.name])) for f in BAYES_FACTORS]])
-    return float(quick_emulator_gp().predict(x)[0][0])
+    return float(quick_emulator_gp().predict(x)[0])
 
 
 def quick_emulator(parameters: Mapping[str, float], seed: int) -> tuple[float, dict[str, Any]]:
-    gp = quick_emulator_gp()
-    noise = float(gp.noise.sd)
+    quick_emulator_gp()
+    noise = float(_emulator[2])
     y = quick_emulator_mean(parameters) + np.random.default_rng(seed).normal(0.0, noise)
-    return float(y), {"noise_sd": noise, "emulator_runs": _emulator[1]}
+    return float(y), {"noise_sd": noise, "emulator_runs": _emulator[1],
+                      "emulator_pure_error_df": _emulator[3]}
 
 
 SIMULATORS: dict[str, Simulator] = {"surrogate-bbd": surrogate_bbd_with(), "quick": quick,

@@ -16,14 +16,15 @@ The procedure (docs/calibration.md gives the reasoning):
    freedom, the batch's best point is run twice instead (the stopping rule rests on the noise,
    and only replicates measure it);
 3. stop when more search cannot tell the recommended point apart better than its confirmation
-   will: with ``sigma`` the fitted noise sd and ``n_c`` the confirmation's runs, the
-   confirmation resolves ``r = t(1 - alpha/2, n_c - 1) sigma / sqrt(n_c)``; the band is
+   will: with ``sigma`` the noise sd to plan with (``GPSurrogate.planning_noise_sd``: the
+   posterior mean of the noise variance given the replicates, the fitted sd before they
+   suffice) and ``n_c`` the confirmation's runs, the confirmation resolves ``r = t(1 - alpha/2, n_c - 1) sigma / sqrt(n_c)``; the band is
    ``b = max(tolerance, r)``; stop when every posterior sd at the point is at most ``sd_stop b``
    and P(every mean within its band) >= ``p_stop`` (after at least ``min_search_batches``
    batches), or when the budget leaves just enough runs to confirm. With little noise the
    band is the tolerance and the rule is the plain one;
 4. confirmation: ``n_c`` replicates at the recommended point, the fewest from
-   ``confirmation_runs`` to ``max_confirmation_runs`` whose half-width at the fitted noise is
+   ``confirmation_runs`` to ``max_confirmation_runs`` whose half-width at that noise is
    within the tolerance; each observable's mean gets its Student-t interval; the calibration
    is confirmed when every interval covers its target. A failed confirmation returns to the
    search (its runs join the data) while the budget allows. When the noise leaves the
@@ -226,7 +227,8 @@ class BayesResult:
                              f"{100 * (1 - r['alpha']):g} % interval [{r['low']:.3f}, "
                              f"{r['high']:.3f}] vs target {r['target']:g}")
         for name, r in self.resolution.items():
-            lines.append(f"Resolution {name}: noise sd {r['noise_sd']:.3g}; a "
+            lines.append(f"Resolution {name}: noise sd {r['noise_sd']:.3g} (to plan with: "
+                         f"{r.get('planning_noise_sd', r['noise_sd']):.3g}); a "
                          f"{r['confirmation_runs']}-run confirmation resolves +-"
                          f"{r['half_width']:.3g} against the tolerance {r['tolerance']:g} "
                          f"(a match to it needs about {r['runs_needed']} runs)")
@@ -448,28 +450,32 @@ class BayesCalibration:
     def confirmation_size(self, gps: Mapping[str, GPSurrogate], n_done: int) -> int:
         """Runs for a confirmation chosen on the fits ``gps`` after ``n_done`` runs: the fewest,
         from ``confirmation_runs`` up to ``max_confirmation_runs``, whose interval half-width
-        at the fitted noise is within every tolerance (the most when none is), and no more
-        than the budget has left."""
+        at the planning noise (``GPSurrogate.planning_noise_sd``) is within every tolerance
+        (the most when none is), and no more than the budget has left."""
         s = self.settings
         n = s.confirmation_runs
         while n < max(s.confirmation_runs, s.max_confirmation_runs) and any(
-                confirmation_half_width(gps[t.name].noise_sd_at(np.zeros((1, self.k)))[0], n,
+                confirmation_half_width(gps[t.name].planning_noise_sd(), n,
                                         s.alpha) > t.tolerance for t in self.targets):
             n += 1
         return min(n, s.max_simulations - n_done)
 
     def resolution(self, gps: Mapping[str, GPSurrogate], n_runs: int) -> dict[str, dict[str, Any]]:
         """What an ``n_runs`` confirmation can resolve, per target: the fitted noise sd, the
-        interval's half-width at it, the band the stopping rule uses (the larger of the
-        tolerance and that half-width) and the runs a match to the tolerance would need."""
+        noise sd to plan with (``GPSurrogate.planning_noise_sd``), the interval's half-width
+        at the latter, the band the stopping rule uses (the larger of the tolerance and that
+        half-width) and the runs a match to the tolerance would need."""
         out = {}
         for t in self.targets:
             sd = float(gps[t.name].noise_sd_at(np.zeros((1, self.k)))[0])
-            half = confirmation_half_width(sd, n_runs, self.settings.alpha)
-            out[t.name] = {"noise_sd": sd, "confirmation_runs": n_runs, "half_width": half,
+            plan = gps[t.name].planning_noise_sd()
+            half = confirmation_half_width(plan, n_runs, self.settings.alpha)
+            out[t.name] = {"noise_sd": sd, "planning_noise_sd": plan,
+                           "confirmation_runs": n_runs, "half_width": half,
                            "tolerance": t.tolerance, "band": max(t.tolerance, half),
                            "resolvable": bool(half <= t.tolerance),
-                           "runs_needed": runs_to_resolve(sd, t.tolerance, self.settings.alpha)}
+                           "runs_needed": runs_to_resolve(plan, t.tolerance,
+                                                          self.settings.alpha)}
         return out
 
     def _status_at(self, x: NDArray[np.float64], n_runs: int,
@@ -600,7 +606,8 @@ class BayesCalibration:
         for name, r in res.items():
             if not r["resolvable"]:
                 out.append(
-                    f"{name}: the noise (sd {r['noise_sd']:.3g}) leaves the tolerance "
+                    f"{name}: the noise (sd {r['noise_sd']:.3g}; "
+                    f"{r['planning_noise_sd']:.3g} to plan with) leaves the tolerance "
                     f"{r['tolerance']:g} unresolved: a {r['confirmation_runs']}-run "
                     f"confirmation resolves +-{r['half_width']:.3g}, a match to +-"
                     f"{r['tolerance']:g} would need about {r['runs_needed']} confirmation runs "

@@ -214,6 +214,25 @@ class GPSurrogate:
         assert self.noise is not None
         return np.full(X.shape[0], self.noise.sd)
 
+    def planning_noise_sd(self) -> float:
+        """The noise sd to plan a confirmation with: sqrt(E[sigma^2 | the replicates]).
+
+        A confirmation's interval will be as wide as the true noise makes it, not as the fit's
+        estimate says. When the noise is the pooled pure error s^2 on df > 2 degrees of
+        freedom, the posterior of sigma^2 under the reference prior p(sigma^2) ~ 1/sigma^2 is
+        the scaled inverse chi-square (df, s^2), whose mean is df s^2 / (df - 2) (Gelman et
+        al., Bayesian Data Analysis, section 3.2): 3 s^2 on 3 df, 1.5 s^2 on 6, 1.2 s^2 on
+        12. The plug-in s^2 is unbiased, but its skewed sampling distribution puts it below
+        sigma^2 more often than above (on 3 df in 61 % of data sets), and a rule that plans
+        on it then asks for a precision the noise forbids (docs/calibration.md). Otherwise
+        (the likelihood's estimate, or too few replicates) the fitted sd."""
+        assert self.noise is not None
+        ne = self.noise
+        if ne.source == "pure error" and ne.pure_error_sd is not None and ne.pure_error_df > 2:
+            df = ne.pure_error_df
+            return float(ne.pure_error_sd * math.sqrt(df / (df - 2)))
+        return float(ne.sd)
+
     def main_effects(self, candidates: NDArray[np.float64], n_levels: int = 9,
                      n_draws: int = 64, quantile: float = 0.9
                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
