@@ -111,3 +111,27 @@ def test_the_plots_show_the_band_the_stopping_rule_works_to(tmp_path):
     assert "stop: sd <= band / 2 (y)" in labels and "within the band" in labels
     files = save_all(cal, result, tmp_path)
     assert len(files) == 3 and all(f.stat().st_size > 10_000 for f in files)
+
+
+def test_the_planning_noise_is_the_posterior_mean_of_the_variance():
+    # replicate pairs at 4 points (4 df of pure error) around a plane: the noise to plan with
+    # is sqrt(E[sigma^2 | s^2, df]) under p(sigma^2) ~ 1/sigma^2, a scaled inverse chi-square
+    # (inverse gamma with shape df/2 and scale df s^2/2); on 1 df (one pair) it is the fit's
+    from scipy import stats
+
+    from engine.calib.surrogate import GPSurrogate
+
+    rng = np.random.default_rng(4)
+    x = np.repeat(np.array([[-0.6, -0.6], [0.6, -0.6], [-0.6, 0.6], [0.6, 0.6]]), 2, axis=0)
+    x = np.vstack([x, [[0.0, 0.0], [0.9, 0.1], [-0.2, 0.8]]])
+    y = 40.0 + 2.0 * x[:, 0] + rng.normal(0.0, 1.0, len(x))
+    gp = GPSurrogate(2).fit(x, y)
+    ne = gp.noise
+    assert ne is not None and ne.source == "pure error" and ne.pure_error_df == 4
+    s2 = ne.pure_error_sd**2
+    posterior = stats.invgamma(ne.pure_error_df / 2, scale=ne.pure_error_df * s2 / 2)
+    assert gp.planning_noise_sd() == pytest.approx(np.sqrt(posterior.mean()), rel=1e-12)
+    assert gp.planning_noise_sd() == pytest.approx(np.sqrt(2.0) * ne.pure_error_sd)
+    one_pair = GPSurrogate(2).fit(x[6:], y[6:])
+    assert one_pair.noise is not None and one_pair.noise.pure_error_df == 1
+    assert one_pair.planning_noise_sd() == one_pair.noise.sd
