@@ -29,11 +29,12 @@ Simulators (``--simulator``):
   parameters for everything that is not a factor (300 nuts generated, overflow protocol: about
   25-30 s of CPU a run on one core);
 - ``quick-emulator``: a GP fitted to the stored ``quick`` runs of this benchmark (the rows in
-  ``benchmarks/results/quick_*.jsonl`` that varied only the three bayes factors, 210 runs),
-  its mean plus Gaussian noise of the runs' pooled pure-error sd (about 1.9 deg): seconds a
-  seed, for trying a procedure change over tens of seeds before spending real runs on it. On
-  it the target lies in the box's low corner (the emulator's minimum is about 39.1 deg at the
-  lowest static and rolling friction), as on ``quick`` itself;
+  EMULATOR_ROWS that varied only the three bayes factors, 210 runs), its mean plus Gaussian
+  noise of the runs' pooled pure-error sd (1.95 deg on 116 df): about a second a seed, for
+  trying a procedure change over tens of seeds before spending real runs on it. On it the
+  target lies at the edge of the box, as on ``quick`` itself: the mean is within tolerance of
+  39.59 only along the low static-friction face (minimum 38.4 deg), and 0.6-0.8 deg above it
+  at the high static-friction, low rolling-friction corner;
 - ``surrogate-bbd``: a stated synthetic stand-in, the study's reduced Box-Behnken equation
   ``40.25 + 2.28 A + 0.57 B + 0.44 C + 0.62 A^2 - 0.73 B^2`` (A, B, C: nut-nut static friction,
   nut-nut rolling friction and nut-steel restitution coded on the study's Box-Behnken ranges
@@ -131,6 +132,8 @@ def quick(parameters: Mapping[str, float], seed: int) -> tuple[float, dict[str, 
                                 "model_spec": r.model_spec}
 
 
+# the emulator's data, fixed: rows stored later (quick_bayes3/4, quick_rsm_seed4) stay out, so
+# that the emulator does not change when a benchmark adds rows
 EMULATOR_ROWS = ("quick_bayes.jsonl", "quick_bayes2.jsonl", "quick_rsm.jsonl")
 _emulator: list[Any] = []  # the fitted GP, made on first use
 
@@ -160,7 +163,7 @@ def quick_emulator_gp() -> Any:
                     y.append(float(run["response"]))
         xa, ya = np.array(x), np.array(y)
         groups: dict[tuple[float, ...], list[float]] = {}
-        for xi, yi in zip(xa, ya):
+        for xi, yi in zip(xa, ya, strict=True):
             groups.setdefault(tuple(np.round(xi, 9)), []).append(float(yi))
         ss = sum(float(np.sum((np.array(g) - np.mean(g)) ** 2)) for g in groups.values())
         df = sum(len(g) - 1 for g in groups.values())

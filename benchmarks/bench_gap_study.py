@@ -85,7 +85,8 @@ def load(paths: list[str]) -> list[dict]:
 def report(rows: list[dict]) -> str:
     out = [f"lab: {LAB_MEAN} +- {LAB_SD} deg (n {LAB_N}); demcal `paper`, mean +- sd (se), "
            "z = (mean - lab) / combined se", "",
-           "| model | n | silhouette | z | surface | z | CPU s/run |", "|---|---|---|---|---|---|---|"]
+           "| model | n | silhouette | z | surface | z | CPU s/run |",
+           "|---|---|---|---|---|---|---|"]
     for name in MODELS:
         mine = [r for r in rows if r["model"] == name]
         if not mine:

@@ -18,7 +18,8 @@ The procedure (docs/calibration.md gives the reasoning):
 3. stop when more search cannot tell the recommended point apart better than its confirmation
    will: with ``sigma`` the noise sd to plan with (``GPSurrogate.planning_noise_sd``: the
    posterior mean of the noise variance given the replicates, the fitted sd before they
-   suffice) and ``n_c`` the confirmation's runs, the confirmation resolves ``r = t(1 - alpha/2, n_c - 1) sigma / sqrt(n_c)``; the band is
+   suffice) and ``n_c`` the confirmation's runs, the confirmation resolves
+   ``r = t(1 - alpha/2, n_c - 1) sigma / sqrt(n_c)``; the band is
    ``b = max(tolerance, r)``; stop when every posterior sd at the point is at most ``sd_stop b``
    and P(every mean within its band) >= ``p_stop`` (after at least ``min_search_batches``
    batches), or when the budget leaves just enough runs to confirm. With little noise the
