@@ -57,6 +57,7 @@ tolerance the lab's own repeat sd (0.535 deg). A benchmark prints figures; it as
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import statistics
@@ -66,7 +67,7 @@ import time
 import warnings
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -135,63 +136,63 @@ def quick(parameters: Mapping[str, float], seed: int) -> tuple[float, dict[str, 
 # the emulator's data, fixed: rows stored later (quick_bayes3/4, quick_rsm_seed4) stay out, so
 # that the emulator does not change when a benchmark adds rows
 EMULATOR_ROWS = ("quick_bayes.jsonl", "quick_bayes2.jsonl", "quick_rsm.jsonl")
-_emulator: list[Any] = []  # the fitted GP, made on first use
 
 
-def quick_emulator_gp() -> Any:
+class Emulator(NamedTuple):
+    gp: Any  # sklearn GaussianProcessRegressor on the coded bayes factors
+    runs: int  # the stored runs it was fitted to
+    noise_sd: float  # their pooled pure error, deg
+    noise_df: int
+
+
+@functools.cache
+def quick_emulator_fit() -> Emulator:
     """A scikit-learn GP fitted to every stored ``quick`` run in ``benchmarks/results``
-    (EMULATOR_ROWS) that varied only the three bayes factors, inside their box. It is built
-    here, not with ``engine.calib``, so that the emulator stays the same whatever version of
-    the procedure runs on it: a constant times an anisotropic Matern 5/2 kernel on the coded
-    factors, fitted by maximum likelihood, plus a white-noise term fixed at the runs' pooled
-    pure-error variance (the replicate groups: runs at the same setting)."""
-    if not _emulator:
-        from sklearn.exceptions import ConvergenceWarning
-        from sklearn.gaussian_process import GaussianProcessRegressor
-        from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
+    (EMULATOR_ROWS) that varied only the three bayes factors, inside their box. Its GP is
+    scikit-learn's, not ``engine.calib``'s, so that the emulator stays the same whatever
+    version of the procedure runs on it: a constant times an anisotropic Matern 5/2 kernel on
+    the coded factors, fitted by maximum likelihood, plus a white-noise term fixed at the runs'
+    pooled pure-error variance (the replicate groups: runs at the same setting)."""
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
 
-        names = [f.name for f in BAYES_FACTORS]
-        x, y = [], []
-        for row in load_rows([ROOT / "benchmarks" / "results" / n for n in EMULATOR_ROWS]):
-            for run in row["runs"]:
-                p = run["parameters"]
-                others = all(abs(p[k] - v) < 1e-9 for k, v in STUDY_MEASURED.items()
-                             if k not in names)
-                inside = all(f.low - 1e-9 <= p[f.name] <= f.high + 1e-9 for f in BAYES_FACTORS)
-                if others and inside:
-                    x.append([f.to_coded(float(p[f.name])) for f in BAYES_FACTORS])
-                    y.append(float(run["response"]))
-        xa, ya = np.array(x), np.array(y)
-        groups: dict[tuple[float, ...], list[float]] = {}
-        for xi, yi in zip(xa, ya, strict=True):
-            groups.setdefault(tuple(np.round(xi, 9)), []).append(float(yi))
-        ss = sum(float(np.sum((np.array(g) - np.mean(g)) ** 2)) for g in groups.values())
-        df = sum(len(g) - 1 for g in groups.values())
-        noise_var = ss / df
-        scale = float(np.std(ya))
-        kernel = (ConstantKernel(1.0, (1e-2, 1e2))
-                  * Matern(length_scale=np.ones(len(names)), length_scale_bounds=(0.05, 5.0),
-                           nu=2.5)
-                  + WhiteKernel(noise_var / scale**2, noise_level_bounds="fixed"))
-        with warnings.catch_warnings():  # e's length-scale sits at its cap: nearly flat
-            warnings.simplefilter("ignore", ConvergenceWarning)
-            gp = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=4,
-                                          random_state=0).fit(xa, ya)
-        _emulator.extend([gp, len(ya), math.sqrt(noise_var), df])
-    return _emulator[0]
+    from engine.calib.surrogate import pure_error, replicate_groups
+
+    names = [f.name for f in BAYES_FACTORS]
+    x, y = [], []
+    for row in load_rows([ROOT / "benchmarks" / "results" / n for n in EMULATOR_ROWS]):
+        for run in row["runs"]:
+            p = run["parameters"]
+            others = all(abs(p[k] - v) < 1e-9 for k, v in STUDY_MEASURED.items()
+                         if k not in names)
+            inside = all(f.low - 1e-9 <= p[f.name] <= f.high + 1e-9 for f in BAYES_FACTORS)
+            if others and inside:
+                x.append([f.to_coded(float(p[f.name])) for f in BAYES_FACTORS])
+                y.append(float(run["response"]))
+    xa, ya = np.array(x), np.array(y)
+    noise_var, df, _ = pure_error(ya, replicate_groups(xa))
+    assert noise_var is not None
+    kernel = (ConstantKernel(1.0, (1e-2, 1e2))
+              * Matern(length_scale=np.ones(len(names)), length_scale_bounds=(0.05, 5.0), nu=2.5)
+              + WhiteKernel(noise_var / float(np.std(ya)) ** 2, noise_level_bounds="fixed"))
+    with warnings.catch_warnings():  # e's length-scale sits at its cap: nearly flat
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        gp = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=4,
+                                      random_state=0).fit(xa, ya)
+    return Emulator(gp, len(ya), math.sqrt(noise_var), df)
 
 
 def quick_emulator_mean(parameters: Mapping[str, float]) -> float:
     x = np.array([[f.to_coded(float(parameters[f.name])) for f in BAYES_FACTORS]])
-    return float(quick_emulator_gp().predict(x)[0])
+    return float(quick_emulator_fit().gp.predict(x)[0])
 
 
 def quick_emulator(parameters: Mapping[str, float], seed: int) -> tuple[float, dict[str, Any]]:
-    quick_emulator_gp()
-    noise = float(_emulator[2])
-    y = quick_emulator_mean(parameters) + np.random.default_rng(seed).normal(0.0, noise)
-    return float(y), {"noise_sd": noise, "emulator_runs": _emulator[1],
-                      "emulator_pure_error_df": _emulator[3]}
+    em = quick_emulator_fit()
+    y = quick_emulator_mean(parameters) + np.random.default_rng(seed).normal(0.0, em.noise_sd)
+    return float(y), {"noise_sd": em.noise_sd, "emulator_runs": em.runs,
+                      "emulator_pure_error_df": em.noise_df}
 
 
 SIMULATORS: dict[str, Simulator] = {"surrogate-bbd": surrogate_bbd_with(), "quick": quick,
