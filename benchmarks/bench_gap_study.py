@@ -49,15 +49,28 @@ MODELS: dict[str, tuple[dict, dict, dict, str]] = {
     "measured": (STUDY_MEASURED, {}, {}, "the directly measured parameters (study section 2)"),
     "calibrated": (STUDY_CALIBRATED, {}, {}, "the study's calibrated optimum"),
     "bench-mapped": (BENCH_MAPPED, {}, {}, "the bench-test-mapped parameters"),
-    "measured+lever": (STUDY_MEASURED, {"rolling_lever": "element"}, {},
-                       "effect lever: type A lever = element radius"),
-    "measured+rolling_form": (STUDY_MEASURED, {"rolling": "epsd"}, {},
-                              "effect rolling_form: EDEM type C rolling"),
-    "measured+fill_protocol": (STUDY_MEASURED, {}, {"fill_protocol": "flush"},
-                               "effect fill_protocol: the lab's flush fill"),
-    "measured+lift_speed": (STUDY_MEASURED, {}, {"lift_speed": 0.10},
-                            "effect lift_speed: lifted at 0.10 m/s"),
 }
+#: the library's effects that reach the stacking scene, each at its reference magnitude on the
+#: measured parameters ("measured+EFFECT"); angle_method is the surface column of "measured"
+STACKING_EFFECTS = ("lever", "rolling_form", "fill_protocol", "lift_speed", "flattened",
+                    "smoother", "cohesion")
+
+
+def effect_model(effect: str) -> tuple[dict, dict, dict, str]:
+    """The measured parameters with one library effect at its reference magnitude, as the
+    stacking scene takes it (engine.scenes.bench.stacking_overrides: clump, cohesion,
+    protocol settings)."""
+    from engine.gap.effects import EFFECTS
+    from engine.scenes.bench import BenchModel, stacking_overrides
+
+    eff = EFFECTS[effect]
+    m = eff.apply(BenchModel(parameters=dict(STUDY_MEASURED)))
+    return (STUDY_MEASURED, dict(m.model), stacking_overrides(m, "paper"),
+            f"effect {effect} ({eff.reference:g} {eff.unit})")
+
+
+for _name in STACKING_EFFECTS:
+    MODELS[f"measured+{_name}"] = effect_model(_name)
 
 
 def run_one(name: str, seed: int) -> dict:

@@ -36,6 +36,30 @@ def test_effects_are_off_at_zero_and_change_the_model_otherwise():
         assert changed.to_dict() != base.to_dict(), name
 
 
+def test_shape_and_cohesion_effects_reach_the_stacking_scene():
+    from engine.dem.templates import template_from_spec
+    from engine.scenes.bench import stacking_overrides
+    from engine.scenes.presets import resolve_settings
+
+    base = BenchModel(parameters=STUDY_MEASURED)
+    assert stacking_overrides(base) == {}
+    flat = EFFECTS["flattened"].apply(base, 1.0)
+    over = stacking_overrides(flat, preset_note="x")
+    settings = resolve_settings("quick", {k: v for k, v in over.items() if k != "preset_note"})
+    tpl = template_from_spec(settings.template)
+    assert tpl.n_spheres == 14
+    assert np.allclose(tpl.sphere_radius, flat.template().sphere_radius)
+    assert stacking_overrides(EFFECTS["smoother"].apply(base, 3.0))["template"].count("[") == 14
+    coh = stacking_overrides(EFFECTS["cohesion"].apply(base, 3.0e4))
+    assert coh == {"cohesion_nut_nut": 3.0e4, "cohesion_nut_steel": 3.0e4}
+    for name in ("flattened", "smoother", "cohesion"):
+        assert "stacking.angle" in EFFECTS[name].reaches, name
+    # a faster lift adds to the protocol's own speed (paper 0.05 m/s, quick 0.1 m/s)
+    fast = EFFECTS["lift_speed"].apply(base, 0.03)
+    assert stacking_overrides(fast, "paper")["lift_speed"] == pytest.approx(0.08)
+    assert stacking_overrides(fast, "quick")["lift_speed"] == pytest.approx(0.13)
+
+
 def test_users_can_register_an_effect():
     eff = Effect("heavier_nut", "denser nuts", "kg/m3", 50.0, (0.0, 500.0),
                  lambda m, a: m.updated(parameters={

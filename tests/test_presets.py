@@ -28,6 +28,7 @@ def test_presets_are_the_three_tests():
     # lab: the same tube filled flush; quick: paper's protocol with fewer nuts
     assert lab.fill_protocol == "flush" and lab.cylinder_height_mm == 150.0
     assert quick.fill_protocol == "overflow" and 135 < quick.n_particles < paper.n_particles
+    assert quick.lift_speed == 0.1  # docs/stacking.md: tracks paper's angle at 2/3 of the cost
     assert "overflow kept" in protocol_of(paper) and "flush" in protocol_of(lab)
 
 
@@ -64,6 +65,17 @@ def test_overflow_protocol_spills_round_the_tube_and_records_itself(small_overfl
     assert r.n_spilled >= 20
     assert r.n_generated == r.n_in_pile + r.n_loose + r.n_removed + r.n_on_tube
     assert math.isfinite(r.angle_deg) and 15.0 < r.angle_deg < 65.0
+
+
+def test_cohesion_settings_act_through_the_sjkr_law_only(small_overflow):
+    coh = {**SMALL_OVERFLOW, "cohesion_nut_nut": 5.0e4, "cohesion_nut_steel": 5.0e4}
+    r = api.run_stacking_angle(preset="paper", seed=2, model={"cohesion": "sjkr"},
+                               overrides=coh)
+    assert r.preset_settings["cohesion_nut_nut"] == 5.0e4
+    assert r.angle_deg != small_overflow.angle_deg  # the attraction changed the pile
+    # with the cohesion slot off the densities are not read: the same pile, bit for bit
+    off = api.run_stacking_angle(preset="paper", seed=2, overrides=coh)
+    assert off.angle_deg == small_overflow.angle_deg
 
 
 def test_lab_protocol_fills_flush_without_spilling():

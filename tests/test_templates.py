@@ -201,7 +201,10 @@ def test_template_from_spec():
     assert isinstance(c, ClumpTemplate) and c.n_spheres == 2
     assert c.sphere_radius[0] == pytest.approx(0.005)
     assert template_from_spec(c) is c
-    for bad in ("cube", "sphere:abc", "sphere:-1", 42):
+    # the same rows as JSON text (how a stacking setting carries a custom clump)
+    j = template_from_spec(" [[0, 0, 0, 5], [6, 0, 0, 5]]")
+    assert np.array_equal(j.sphere_pos, c.sphere_pos) and j.volume == c.volume
+    for bad in ("cube", "sphere:abc", "sphere:-1", 42, "[[0, 0, 0, 5]", "[[0, 0, 0, -5]]"):
         with pytest.raises(ValueError):
             template_from_spec(bad)
 

@@ -25,6 +25,7 @@ type clump tables (docs/study.md section 3).
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
@@ -447,10 +448,18 @@ def template_from_spec(spec) -> ClumpTemplate:
     """A template from a user spec.
 
     ``"nut"`` (the study's 7-sphere clump), ``"sphere:R_mm"`` (one sphere of radius R in mm),
-    a list of (x, y, z, r) rows in mm, or a ``ClumpTemplate`` (returned as is).
+    a list of (x, y, z, r) rows in mm (or that list as JSON text), or a ``ClumpTemplate``
+    (returned as is).
     """
     if isinstance(spec, ClumpTemplate):
         return spec
+    if isinstance(spec, str) and spec.lstrip().startswith("["):
+        # the rows as JSON text (how a stacking setting carries a custom clump)
+        try:
+            spec = json.loads(spec)
+        except ValueError as exc:
+            raise ValueError(f"template spec: not a JSON list of (x, y, z, r) rows: {exc}") \
+                from exc
     if isinstance(spec, str):
         key = spec.strip().lower()
         if key == "nut":

@@ -188,28 +188,36 @@ def _stacking_override(key: str, value_of: Callable[[float], object]):
     return apply
 
 
+def _stacking_added(key: str):
+    """An increment to the stacking preset's own value of ``key`` (resolved per preset by
+    ``engine.scenes.bench.stacking_overrides``)."""
+    def apply(model: BenchModel, a: float) -> BenchModel:
+        st = dict(model.stacking)
+        st["added"] = {**dict(st.get("added", {}) or {}), key: a}
+        return model.updated(stacking=st)
+
+    return apply
+
+
 STACKING_ONLY = frozenset({"stacking.angle"})
 
 for _effect in (
     Effect("flattened", "the real 15.1 x 12.8 mm cross-section instead of the axisymmetric "
            "15 x 15 mm clump (a 14-sphere, non-axisymmetric clump; magnitude 1 = as measured)",
            "fraction of the measured flattening", 1.0, (0.0, 1.5), _flattened,
-           BENCH_OBSERVABLES, probe=0.4),
+           probe=0.4),
     Effect("spread", "nut-to-nut spread of size (sd 2.5 %) and cross-section (sd 3.5 %), the "
            "study's sds times the magnitude", "multiple of the study's sds", 1.0, (0.0, 3.0),
            _spread),
     Effect("cohesion", "weak moisture cohesion: simplified JKR attraction k pi R* d on every "
-           "contact (bench tests only: the stacking scene builds its pairs without a "
-           "cohesion energy density)", "J/m3", 2.0e4, (0.0, 2.0e5), _cohesion,
-           BENCH_OBSERVABLES),
+           "contact", "J/m3", 2.0e4, (0.0, 2.0e5), _cohesion),
     Effect("rolling_form", "rolling resistance as EDEM type C (elastic-plastic spring-dashpot) "
            "instead of type A", "switch", 1.0, (0.0, 1.0), _rolling_form, categorical=True),
     Effect("lever", "type A lever arm = the element sphere's radius instead of the distance "
            "from the contact to the clump's centre of mass", "switch", 1.0, (0.0, 1.0),
            _lever, categorical=True),
     Effect("smoother", "a smoother clump: more spheres along the same outline (magnitude: "
-           "extra sphere pairs, 3 = 13 spheres)", "sphere pairs", 3.0, (0.0, 6.0), _smoother,
-           BENCH_OBSERVABLES),
+           "extra sphere pairs, 3 = 13 spheres)", "sphere pairs", 3.0, (0.0, 6.0), _smoother),
     Effect("kernel", "kernel rattling inside the shell: a 6 mm kernel (1.0 g of the nut's "
            "2.08 g, restitution 0.2 on the shell; engine.scenes.bench.KERNEL_DEFAULTS) in a "
            "spherical cavity; magnitude: the gap between kernel and shell", "mm", 0.5,
@@ -219,9 +227,9 @@ for _effect in (
            "generates 500 nuts and lets the surplus spill round the tube (`paper`)",
            "switch", 1.0, (0.0, 1.0), _stacking_override("fill_protocol", lambda a: "flush"),
            STACKING_ONLY, categorical=True),
-    Effect("lift_speed", "the cylinder lifted faster than 0.05 m/s (magnitude: m/s added)",
-           "m/s", 0.05, (0.0, 0.5), _stacking_override("lift_speed", lambda a: 0.05 + a),
-           STACKING_ONLY),
+    Effect("lift_speed", "the cylinder lifted faster than the protocol's speed (paper 0.05 "
+           "m/s, quick 0.1 m/s; magnitude: m/s added)", "m/s", 0.05, (0.0, 0.5),
+           _stacking_added("lift_speed"), STACKING_ONLY),
     Effect("angle_method", "the angle measured on the pile's surface profile instead of the "
            "side silhouette", "switch", 1.0, (0.0, 1.0),
            _stacking_override("angle_method", lambda a: "surface"), STACKING_ONLY,

@@ -22,6 +22,7 @@ one shared scene builder; the protocols are short but many.
 
 from __future__ import annotations
 
+import json
 import math
 import zlib
 from collections.abc import Mapping, Sequence
@@ -829,17 +830,42 @@ def run_observable(model: BenchModel, observable: str, conditions: Mapping[str, 
     return BENCH_TESTS[observable](model, n=n, seed=seed, **dict(conditions))  # type: ignore
 
 
+def stacking_overrides(model: BenchModel, preset: str = "quick",
+                       **conditions: Any) -> dict[str, Any]:
+    """The stacking settings that carry the model into the stacking scene on ``preset``: its
+    stacking overrides, the conditions, increments to the preset's own values
+    (``model.stacking["added"]``, e.g. a faster lift), the size spread, a clump other than the
+    study's (as JSON rows) and the cohesion energy densities. What the scene cannot take (the
+    cross-section spread, a kernel in the shell) stays with the bench tests."""
+    from engine.scenes.presets import resolve_settings
+
+    overrides = dict(model.stacking.get("overrides", {}) or {})
+    overrides.update(conditions)
+    added = dict(model.stacking.get("added", {}) or {})
+    if added:
+        base = resolve_settings(preset, overrides)
+        for key, step in added.items():
+            overrides[key] = getattr(base, key) + step
+    if model.size_sd > 0:
+        overrides.setdefault("size_sd", model.size_sd)
+    rows = tuple(tuple(map(float, s)) for s in model.template_mm)
+    if rows != tuple(tuple(map(float, s)) for s in NUT_SPHERES_MM):
+        overrides.setdefault("template", json.dumps([list(r) for r in rows]))
+    if model.model.get("cohesion", "off") != "off":
+        for pair in ("nut-nut", "nut-steel"):
+            key = "cohesion_" + pair.replace("-", "_")
+            overrides.setdefault(key, float(model.cohesion.get(pair, 0.0)))
+    return overrides
+
+
 def stacking_observable(model: BenchModel, n: int = 3, seed: int = 0,
                         preset: str = "quick", **conditions: Any) -> BenchResult:
     """The stacking angle (engine.api.run_stacking_angle) over n seeds, under the model's
-    parameters, contact law and stacking settings (template changes do not reach it: the
-    stacking scene takes only its built-in nut)."""
+    parameters, contact law, clump, size spread, cohesion and stacking settings
+    (``stacking_overrides``)."""
     from engine.api import run_stacking_angle
 
-    overrides = dict(model.stacking.get("overrides", {}) or {})
-    overrides.update({k: v for k, v in conditions.items()})
-    if model.size_sd > 0:
-        overrides.setdefault("size_sd", model.size_sd)
+    overrides = stacking_overrides(model, preset, **conditions)
     values = []
     for k in range(n):
         r = run_stacking_angle(dict(model.parameters), preset=preset, seed=seed + k,

@@ -12,8 +12,9 @@ Three presets, each a different test (docs/stacking.md says why each setting is 
     the laboratory's protocol: the tube filled flush to its rim, then lifted.
 ``quick``
     a cheaper version of ``paper``'s protocol for demos and CI: the same tube and factory, 300
-    nuts generated (1.5 s at 200/s), so the tube still overflows and the pile keeps its foot.
-    Its offset from ``paper`` over the study's Box-Behnken points is in docs/stacking.md.
+    nuts generated (1.5 s at 200/s), so the tube still overflows and the pile keeps its foot,
+    lifted at 0.1 m/s. Its offset from ``paper`` over the study's Box-Behnken points is in
+    docs/stacking.md.
 """
 
 from __future__ import annotations
@@ -78,7 +79,11 @@ class StackingSettings:
     # resting bed chattering at 1-5 mm/s (docs/stacking.md). 2 mm/s is a sensible value to try
     sleep_speed: float = 0.0  # m/s
     sleep_time: float = 0.05  # s
-    template: str = "nut"
+    template: str = "nut"  # "nut", "sphere:R_mm" or the (x, y, z, r) mm rows as JSON text
+    # cohesion energy density of the simplified JKR law (J/m3), read only when the contact
+    # model's cohesion slot is "sjkr" (docs/physics.md); 0 = none
+    cohesion_nut_nut: float = 0.0
+    cohesion_nut_steel: float = 0.0
     # which measurement is the headline angle_deg: "silhouette" (default: the target 39.59 deg
     # was measured on a side photo, and the silhouette is what that photo shows) or "surface"
     angle_method: str = "silhouette"
@@ -161,6 +166,8 @@ SETTING_RANGES: dict[str, Range] = {
     "landed_speed": Range(1e-5, 1.0, "m/s"),
     "lift_clearance_mm": Range(0, 100, "mm"),
     "min_stage_time": Range(0, 10, "s"),
+    "cohesion_nut_nut": Range(0, 1e6, "J/m3", note="(read with cohesion model sjkr)"),
+    "cohesion_nut_steel": Range(0, 1e6, "J/m3", note="(read with cohesion model sjkr)"),
     "sleep_speed": Range(0, 0.1, "m/s", note="(0: no sleeping)"),
     "sleep_time": Range(0.001, 10, "s"),
     "n_sectors": Range(8, 72),
@@ -182,7 +189,7 @@ SETTING_CHOICES: dict[str, tuple[str, ...]] = {
 PRESETS: dict[str, dict[str, object]] = {
     "paper": {},
     "lab": {"fill_protocol": "flush", "n_particles": 0},
-    "quick": {"n_particles": 300},
+    "quick": {"n_particles": 300, "lift_speed": 0.1},
 }
 assert tuple(PRESETS) == PRESET_NAMES
 

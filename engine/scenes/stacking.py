@@ -37,15 +37,17 @@ from engine.scenes.presets import (  # noqa: F401  (re-exported)
 )
 
 
-def materials_from_parameters(p: Mapping[str, float]):
-    """Materials and pair properties of the nut / steel scene from the public parameters."""
+def materials_from_parameters(p: Mapping[str, float], cohesion_nut_nut: float = 0.0,
+                              cohesion_nut_steel: float = 0.0):
+    """Materials and pair properties of the nut / steel scene from the public parameters (and
+    the cohesion energy densities, J/m3, read by the "sjkr" cohesion model only)."""
     nut = Material("nut", p["nut.density"], p["nut.poisson_ratio"], p["nut.shear_modulus"])
     steel = Material("steel", p["steel.density"], p["steel.poisson_ratio"],
                      p["steel.shear_modulus"])
     nn = PairProperties(p["nut-nut.restitution"], p["nut-nut.static_friction"],
-                        p["nut-nut.rolling_friction"])
+                        p["nut-nut.rolling_friction"], cohesion_nut_nut)
     ns = PairProperties(p["nut-steel.restitution"], p["nut-steel.static_friction"],
-                        p["nut-steel.rolling_friction"])
+                        p["nut-steel.rolling_friction"], cohesion_nut_steel)
     # steel never touches steel here; the entry only completes the table
     return [nut, steel], {("nut", "nut"): nn, ("nut", "steel"): ns, ("steel", "steel"): ns}
 
@@ -136,7 +138,8 @@ def run_stacking(
     )
     t_start = time.perf_counter()
     rng = np.random.default_rng(seed)
-    materials, pairs = materials_from_parameters(params)
+    materials, pairs = materials_from_parameters(params, settings.cohesion_nut_nut,
+                                                 settings.cohesion_nut_steel)
     factory = Factory(template, "nut", CylinderRegion(0, 0, 0, 0, 0), size_sd=settings.size_sd)
     r_min = float(template.sphere_radius.min()) * factory.min_scale()
     dt = settings.time_step_fraction * rayleigh_time_step(

@@ -133,6 +133,12 @@ class StackingOverrides(_In):
     angle_method: AngleMethod | None = None
     flank_from: FlankReference | None = Field(
         None, description="where a silhouette flank starts: the pile's axis or its crest")
+    cohesion_nut_nut: float | None = _ranged(
+        "cohesion_nut_nut", description="J/m3, simplified JKR energy density; read only with "
+                                        "the contact model's cohesion = sjkr")
+    cohesion_nut_steel: float | None = _ranged(
+        "cohesion_nut_steel", description="J/m3, simplified JKR energy density; read only "
+                                          "with the contact model's cohesion = sjkr")
     sleep_speed: float | None = _ranged("sleep_speed",
                                         description="m/s; 0: no sleeping bodies "
                                                     "(docs/stacking.md)")
