@@ -51,9 +51,29 @@ def test_bad_settings_are_refused_with_the_field_named(override, field, words):
     assert err.value.field == field and words in err.value.message
 
 
+PROGRESS: list = []
+
+
 @pytest.fixture(scope="module")
 def small_overflow():
-    return api.run_stacking_angle(preset="paper", seed=2, overrides=SMALL_OVERFLOW)
+    return api.run_stacking_angle(preset="paper", seed=2, overrides=SMALL_OVERFLOW,
+                                  progress=PROGRESS.append)
+
+
+def test_progress_estimate_is_near_the_simulated_time(small_overflow):
+    from engine.dem.templates import NUT_TEMPLATE
+    from engine.scenes.stacking import simulated_time_estimate
+
+    simulated = sum(s.sim_time_s for s in small_overflow.stages)
+    estimate = simulated_time_estimate(resolve_settings("paper", SMALL_OVERFLOW),
+                                       NUT_TEMPLATE.volume)
+    assert 0.6 < estimate / simulated < 1.5  # a fraction, not a promise
+    fractions = [p.fraction for p in PROGRESS]
+    assert fractions == sorted(fractions) and fractions[-1] >= 0.6
+    # the study's protocols: paper 6.6 s and quick 3.7 s simulated (benchmarks/README.md)
+    for preset, measured in (("paper", 6.61), ("quick", 3.68)):
+        est = simulated_time_estimate(resolve_settings(preset, None), NUT_TEMPLATE.volume)
+        assert abs(est / measured - 1.0) < 0.15, preset
 
 
 def test_overflow_protocol_spills_round_the_tube_and_records_itself(small_overflow):

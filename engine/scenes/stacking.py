@@ -63,6 +63,23 @@ def _bed_level(sim: Simulation, bodies: np.ndarray, n_sectors: int) -> float:
     return float(np.median(tops))
 
 
+def simulated_time_estimate(settings, nut_volume: float) -> float:
+    """Simulated seconds a run is expected to take (the progress fraction's denominator): the
+    factory's generation window, about 0.4 s for the last nuts to land and 0.4 s to settle, the
+    lift over 0.9 of the tube's height (0.74-0.98 measured on `quick` and `paper`) and 0.3 s
+    of final settling. A run at the high-friction corners takes longer (the fill runs to its
+    cap); the reported estimate then grows with the run."""
+    rc = settings.cylinder_diameter_mm / 2000.0
+    hc = settings.cylinder_height_mm / 1000.0
+    if settings.fill_protocol == "overflow":
+        n = settings.n_particles
+    else:  # flush: the tube's capacity at a 0.6 packing fraction, at most the cap
+        n = 0.6 * math.pi * rc * rc * hc / nut_volume
+        if settings.n_particles > 0:
+            n = min(n, settings.n_particles)
+    return n / settings.factory_rate + 0.4 + 0.4 + 0.9 * hc / settings.lift_speed + 0.3
+
+
 class _Clock:
     """Runs a simulation in chunks, reports progress, removes nuts that leave the plate."""
 
@@ -159,7 +176,7 @@ def run_stacking(
     factory.velocity = (0.0, 0.0, -settings.factory_speed)
 
     lift_cap = (hc + 0.05) / settings.lift_speed
-    estimate = 1.0 + settings.settle_cap * 0.5 + hc * 0.6 / settings.lift_speed + 0.5
+    estimate = simulated_time_estimate(settings, template.volume)
     clock = _Clock(sim, plate_r, progress, 4, estimate)
     stages: list[StageRecord] = []
 
