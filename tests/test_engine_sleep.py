@@ -200,27 +200,61 @@ def test_sleep_settings_are_checked():
     assert sim.n_sleeping == 0 and sim.sleeping().size == 0
 
 
-@pytest.mark.parametrize("wake", ["exact", "speed"])
-def test_speed_rule_ignores_a_slow_partner_and_exact_rule_does_not(wake):
-    # a sphere asleep in free space; a second drifts into it at half the sleep speed. The
-    # exact rule wakes the sleeper before the contact; the "speed" rule (not exact, named so)
-    # keeps it asleep, and the slow sphere rebounds from it as from an immovable body
-    sleep = SleepSettings(speed=2e-3, time=0.2, wake=wake)
+def _row_struck(sleep: SleepSettings | None):
+    """No gravity: three spheres at rest in a row, 0.5 mm apart (within each other's reach);
+    a fourth flies into the first. Yields (sim, struck) after each step until the far sphere
+    has moved 1 mm; struck: has the flier touched the first sphere yet."""
     sim = _sim(gravity=(0.0, 0.0, 0.0), sleep=sleep, plate=False)
     tpl = sphere_template(R)
-    sim.add_body(tpl, "nut", (0.0, 0.0, 0.0))
+    for k in range(3):
+        sim.add_body(tpl, "nut", (k * (2 * R + 5e-4), 0.0, 0.0))
     sim.run(round(0.25 / DT))
-    assert sim.n_sleeping == 1
-    v = 1e-3
-    sim.add_body(tpl, "nut", (-2 * R - 2e-5, 0.0, 0.0), velocity=(v, 0.0, 0.0))
-    sim.run(round(0.1 / DT))  # 20 um to go: contact after 0.02 s, over well before 0.1 s
-    if wake == "exact":
-        assert 0 not in sim.sleeping()
-        assert sim.b_vel[0, 0] > 0.0  # it was pushed
-    else:
-        assert list(sim.sleeping()) == [0]
-        assert sim.b_pos[0, 0] == 0.0 and sim.b_vel[0, 0] == 0.0
-        assert sim.b_vel[1, 0] < 0.0  # rebounded
+    assert sim.n_sleeping == (0 if sleep is None else 3)
+    sim.add_body(tpl, "nut", (-2 * R - 3e-3, 0.0, 0.0), velocity=(0.1, 0.0, 0.0))
+    struck = False
+    while sim.b_pos[2, 0] < 2 * (2 * R + 5e-4) + 1e-3:
+        sim.run(1)
+        struck = struck or sim.b_vel[0, 0] != 0.0
+        yield sim, struck
+
+
+@pytest.mark.parametrize("wake", ["exact", "speed"])
+def test_a_wake_spreads_only_as_the_rule_says_and_the_collisions_stay_exact(wake):
+    # the exact rule wakes the whole row as soon as its first sphere is woken (an awake body
+    # counts as moving); the speed rule wakes the next sphere only once the one before it
+    # moves. Either way each sphere is awake before it is touched, so the chain of collisions
+    # is the one without sleep, to the bit
+    sleep = SleepSettings(speed=2e-3, time=0.2, wake=wake)
+    reference = list(_row_struck(None))[-1][0]  # the same scene without sleep, run through
+    asleep_when_first_woke = None
+    for sim, struck in _row_struck(sleep):
+        if asleep_when_first_woke is None and 0 not in sim.sleeping():
+            assert not struck  # woken before the flier reached it
+            sim.run(2)  # two steps for the exact rule's wake to spread through the row
+            asleep_when_first_woke = sorted(sim.sleeping().tolist())
+    assert asleep_when_first_woke == ([] if wake == "exact" else [1, 2])
+    assert _digest(sim) == _digest(reference)
+
+
+def test_speed_rule_judges_calm_by_how_far_the_body_moved():
+    # a sphere at rest whose angular velocity is turned round every step (as EDEM's raw type A
+    # torque does to a resting clump) at 2.5 x the sleep speed at its rim: never calm for the
+    # exact rule, which reads the instantaneous speeds; calm for the speed rule, since its
+    # points stay within microns of where they were
+    slept = {}
+    for wake in ("exact", "speed"):
+        sleep = SleepSettings(speed=2e-3, time=0.01, wake=wake)
+        sim = _sim(gravity=(0.0, 0.0, 0.0), sleep=sleep, plate=False)
+        sim.add_body(sphere_template(R), "nut", (0.0, 0.0, 0.0))
+        inertia = float(sim.b_inertia[0, 0])
+        w = 2.5 * sleep.speed / float(sim.b_bound[0])
+        for k in range(round(0.05 / DT)):
+            if sim.n_sleeping:
+                break
+            sim.b_angmom[0] = (0.0, 0.0, inertia * w * (1 if k % 2 else -1))
+            sim.run(1)
+        slept[wake] = sim.n_sleeping
+    assert slept == {"exact": 0, "speed": 1}
 
 
 def test_unknown_wake_rule_is_refused():

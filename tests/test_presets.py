@@ -153,6 +153,10 @@ def test_the_light_vocabulary_matches_the_measurement():
     from engine.scenes.presets import FLANK_REFERENCES
 
     assert FLANK_REFERENCES == MEASURED
+    from engine.dem.state import SLEEP_WAKE_RULES
+    from engine.scenes.presets import SLEEP_RULES
+
+    assert SLEEP_RULES == SLEEP_WAKE_RULES
 
 
 def test_the_service_overrides_carry_the_engines_ranges() -> None:

@@ -82,12 +82,16 @@ def quat_to_matrix(q: Sequence[float] | np.ndarray) -> np.ndarray:
 class SleepSettings:
     """Sleeping bodies (engine/dem/sleep.py): a free body whose speed and angular speed times
     its bounding radius stay below ``speed`` (m/s) for ``time`` (s) of continuous steps falls
-    asleep when nothing moving can reach it, and wakes exactly when something moving can."""
+    asleep when nothing moving can reach it, and wakes exactly when something moving can
+    (``wake="exact"``). ``wake="speed"`` judges calm by how far the body moved (within speed x
+    time of where its calm spell began) and wakes a sleeper only for partners that moved that
+    far or are faster than ``speed``: not exact."""
 
     speed: float  # m/s
     time: float  # s
-    # "exact": any moving body within reach wakes a sleeper; "speed": only bodies faster than
-    # ``speed`` do (not exact: see engine/dem/sleep.py)
+    # "exact": any moving body within reach wakes a sleeper; "speed": only bodies that moved
+    # farther than speed x time in their calm spell or are faster than ``speed`` do (not
+    # exact: see engine/dem/sleep.py)
     wake: str = "exact"
 
     def validate(self) -> None:
@@ -189,6 +193,7 @@ class Simulation:
         self.b_roll = grow(g(self, "b_roll", None), nb_cap)
         self.b_asleep = grow(g(self, "b_asleep", None), nb_cap, np.int64)
         self.b_calm = grow(g(self, "b_calm", None), nb_cap)
+        self.b_anchor = grow(g(self, "b_anchor", None), (nb_cap, 7))
         self.b_hidden = grow(g(self, "b_hidden", None), nb_cap, np.int64)
         old_ns_cap = int(g(self, "s_radius").shape[0]) if hasattr(self, "s_radius") else 0
         if ns_cap != old_ns_cap:
@@ -522,7 +527,8 @@ class Simulation:
         return S.Bodies(self.b_state, self.b_pos, self.b_vel, self.b_quat, self.b_angmom,
                         self.b_omega, self.b_invmass, self.b_inertia, self.b_bound, self.b_first,
                         self.b_count, self.b_rot, self.b_invI, self.b_force, self.b_torque,
-                        self.b_roll, self.b_asleep, self.b_calm, self.b_hidden)
+                        self.b_roll, self.b_asleep, self.b_calm, self.b_anchor,
+                        self.b_hidden)
 
     def _spheres(self) -> S.Spheres:
         return S.Spheres(self.s_local, self.s_radius, self.s_type, self.s_body, self.s_pos,

@@ -14,18 +14,33 @@ exactly as fast as a disturbance spreads in an explicit step, where a force chan
 next contact one step later. A new clump or a rebuilt list brings new partners into the list
 before they can touch.
 
-Falling asleep: an awake free body is calm while its speed and its angular speed times its
-bounding radius are both below ``sleep_speed``; calm for ``sleep_time`` continuously, it is a
-candidate. Every ``sleep_check`` steps the candidates that are not within reach of anything
-moving (other than other candidates) fall asleep together, with their velocity and angular
-momentum set to zero. A body with a moving partner stays awake, so a sleeper never has one.
+Falling asleep (the exact rule): an awake free body is calm while its speed and its angular
+speed times its bounding radius are both below ``sleep_speed``; calm for ``sleep_time``
+continuously, it is a candidate. Every ``sleep_check`` steps the candidates that are not within
+reach of anything moving (other than other candidates) fall asleep together, with their velocity
+and angular momentum set to zero. A body with a moving partner stays awake, so a sleeper never
+has one.
 
-The ``speed`` wake rule (``SleepSettings.wake``) is the islands-and-thresholds rule of game
-physics engines and is NOT exact: only partners faster than ``sleep_speed`` (linear, or angular
-times bounding radius), fixed bodies with a velocity and moving walls wake a sleeper or keep a
-candidate awake. A calm awake body resting on a sleeper then meets an immovable one, and the
-sleeper ignores its slow pushes; whether a stacking angle keeps its distribution under this rule
-must be measured (replicates with and without), not assumed.
+The ``speed`` rule (``SleepSettings.wake``) is the islands-and-thresholds rule of game physics
+engines and is NOT exact. It judges a body by how far it has moved rather than by its
+instantaneous speeds, because EDEM's raw type A rolling torque (the default) turns a resting
+clump's angular velocity round every step: on the 500-nut stacking test the resting nuts'
+|omega| x bounding radius reached 2-4 mm/s while their points moved 0.014 mm (median) in
+0.05 s. Under this rule:
+
+* a free awake body is *calm* while every point of it stays within sleep_speed x sleep_time of
+  where it was when its calm spell began (the spell's anchor pose); leaving that ball starts a
+  new spell at the current pose. Calm for sleep_time and slower than sleep_speed, it is a
+  candidate;
+* a body *stirs* (wakes a sleeper, keeps a candidate awake) when it is fixed with a velocity,
+  or awake and free and either not calm for sleep_time yet or faster than sleep_speed;
+* a body woken by a stirring partner starts a calm spell at its pose, already sleep_time long,
+  so it stirs only once it moves itself, and a wake does not spread through a resting heap.
+
+So a calm awake body resting on a sleeper meets an immovable one, and a slow push (below
+sleep_speed, moving a partner less than sleep_speed x sleep_time) is ignored; whether a stacking
+angle keeps its distribution under this rule is measured (replicates with and without,
+docs/stacking.md), not assumed.
 """
 
 from __future__ import annotations
@@ -47,18 +62,45 @@ from engine.dem.walls import wall_overlap
 
 
 @njit
+def _speed2(bodies, b):
+    v = bodies.vel
+    return v[b, 0] * v[b, 0] + v[b, 1] * v[b, 1] + v[b, 2] * v[b, 2]
+
+
+@njit
 def stirs(bodies, b, config):
     """Can body b disturb a sleeper it can reach, under the configured wake rule?"""
     if not is_moving(bodies, b):
         return False
     if config.sleep_wake == WAKE_EXACT or bodies.state[b] == BODY_FIXED:
         return True
-    s2 = config.sleep_speed * config.sleep_speed
-    v = bodies.vel
-    w = bodies.omega
-    v2 = v[b, 0] * v[b, 0] + v[b, 1] * v[b, 1] + v[b, 2] * v[b, 2]
-    w2 = (w[b, 0] * w[b, 0] + w[b, 1] * w[b, 1] + w[b, 2] * w[b, 2]) * bodies.bound[b] ** 2
-    return v2 >= s2 or w2 >= s2
+    return bodies.calm_time[b] < config.sleep_time or \
+        _speed2(bodies, b) >= config.sleep_speed * config.sleep_speed
+
+
+@njit
+def set_anchor(bodies, b):
+    """Body b's calm spell starts at its current pose (the speed rule)."""
+    for k in range(3):
+        bodies.anchor[b, k] = bodies.pos[b, k]
+    for k in range(4):
+        bodies.anchor[b, 3 + k] = bodies.quat[b, k]
+
+
+@njit
+def excursion(bodies, b):
+    """The farthest any point of body b (within its bounding radius) has moved since its anchor
+    pose, bounded above: centre displacement + 2 R sin(theta/2), theta the rotation angle."""
+    a = bodies.anchor
+    dx = bodies.pos[b, 0] - a[b, 0]
+    dy = bodies.pos[b, 1] - a[b, 1]
+    dz = bodies.pos[b, 2] - a[b, 2]
+    q = bodies.quat
+    c = q[b, 0] * a[b, 3] + q[b, 1] * a[b, 4] + q[b, 2] * a[b, 5] + q[b, 3] * a[b, 6]
+    s2 = 1.0 - c * c  # sin^2(theta/2), whatever the quaternions' signs
+    if s2 < 0.0:
+        s2 = 0.0
+    return math.sqrt(dx * dx + dy * dy + dz * dz) + 2.0 * bodies.bound[b] * math.sqrt(s2)
 
 
 @njit
@@ -101,30 +143,54 @@ def wake_pass(bodies, spheres, pairs, walls, n_pairs, config):
             asleep[b] = WAKING
         if asleep[b] == WAKING:
             asleep[b] = AWAKE
-            bodies.calm_time[b] = 0.0
+            if config.sleep_wake == WAKE_EXACT:
+                bodies.calm_time[b] = 0.0
+            else:  # still where it slept: calm until it moves itself (module docstring)
+                bodies.calm_time[b] = config.sleep_time
+                set_anchor(bodies, b)
             n_woken += 1
     return n_woken
 
 
 @njit
+def is_candidate(bodies, b, config):
+    """Is awake free body b calm enough to fall asleep (the configured rule)?"""
+    if bodies.calm_time[b] < config.sleep_time:
+        return False
+    return config.sleep_wake == WAKE_EXACT or \
+        _speed2(bodies, b) < config.sleep_speed * config.sleep_speed
+
+
+@njit
 def count_calm(bodies, config):
     """Advance each awake free body's calm time by dt, or reset it; returns the number of
-    candidates (calm for at least sleep_time)."""
+    candidates. The exact rule: calm while the speed and the angular speed times the bounding
+    radius are below sleep_speed. The speed rule: calm while every point stays within
+    sleep_speed x sleep_time of the spell's anchor pose (module docstring)."""
     s2 = config.sleep_speed * config.sleep_speed
+    reach = config.sleep_speed * config.sleep_time
     v = bodies.vel
     w = bodies.omega
     n = 0
     for b in range(config.nb):
         if bodies.state[b] != BODY_FREE or bodies.asleep[b] != AWAKE:
             continue
-        v2 = v[b, 0] * v[b, 0] + v[b, 1] * v[b, 1] + v[b, 2] * v[b, 2]
-        w2 = (w[b, 0] * w[b, 0] + w[b, 1] * w[b, 1] + w[b, 2] * w[b, 2]) * bodies.bound[b] ** 2
-        if v2 < s2 and w2 < s2:
-            bodies.calm_time[b] += config.dt
-            if bodies.calm_time[b] >= config.sleep_time:
-                n += 1
+        if config.sleep_wake == WAKE_EXACT:
+            v2 = v[b, 0] * v[b, 0] + v[b, 1] * v[b, 1] + v[b, 2] * v[b, 2]
+            w2 = (w[b, 0] * w[b, 0] + w[b, 1] * w[b, 1] + w[b, 2] * w[b, 2]) * \
+                bodies.bound[b] ** 2
+            if v2 < s2 and w2 < s2:
+                bodies.calm_time[b] += config.dt
+            else:
+                bodies.calm_time[b] = 0.0
         else:
-            bodies.calm_time[b] = 0.0
+            if bodies.calm_time[b] > 0.0 and excursion(bodies, b) > reach:
+                bodies.calm_time[b] = 0.0
+            if bodies.calm_time[b] == 0.0:
+                set_anchor(bodies, b)
+            bodies.calm_time[b] += config.dt
+        if is_candidate(bodies, b, config):
+            n += 1
     return n
 
 
@@ -136,7 +202,7 @@ def sleep_pass(bodies, spheres, pairs, walls, n_pairs, config):
     n_cand = 0
     for b in range(config.nb):
         if bodies.state[b] == BODY_FREE and asleep[b] == AWAKE and \
-                bodies.calm_time[b] >= config.sleep_time and \
+                is_candidate(bodies, b, config) and \
                 not near_moving_wall(bodies, walls, b, config.nw, config.skin, config.dt):
             asleep[b] = CANDIDATE
             n_cand += 1

@@ -15,7 +15,8 @@ Bodies (rigid clumps; capacity NB)
     frame inverse inertia (derived); force, torque (NB,3) and roll (NB,) accumulators (roll:
     the summed type A rolling moment magnitude, applied by the integrator); asleep (NB,) sleep
     state (AWAKE / ASLEEP; WAKING and CANDIDATE only inside the sleep kernels) and calm_time
-    (NB,) s, how long the body has been below the sleep speed (engine/dem/sleep.py); hidden
+    (NB,) s, how long the body has been calm (engine/dem/sleep.py); anchor (NB,7) the pose
+    (position, quaternion) at which its calm spell began (the ``speed`` rule only); hidden
     (NB,) 1 for a body felt only through its tether (a kernel inside a shell,
     engine/dem/cavity.py): left out of the pair list and the wall candidates.
 Spheres (elements; capacity NS)
@@ -54,7 +55,8 @@ from engine.dem.materials import MODEL_CHOICES, ModelSpec, PairTables
 Bodies = namedtuple(
     "Bodies",
     ["state", "pos", "vel", "quat", "angmom", "omega", "invmass", "inertia", "bound", "first",
-     "count", "rot", "inv_inertia", "force", "torque", "roll", "asleep", "calm_time", "hidden"],
+     "count", "rot", "inv_inertia", "force", "torque", "roll", "asleep", "calm_time", "anchor",
+     "hidden"],
 )
 Spheres = namedtuple(
     "Spheres", ["local", "radius", "type", "body", "pos", "pos_build", "wall_hist", "wall_roll"]
@@ -74,7 +76,8 @@ BODY_INACTIVE, BODY_FREE, BODY_FIXED = 0, 1, 2
 # sleep states (Bodies.asleep)
 AWAKE, ASLEEP, WAKING, CANDIDATE = 0, 1, 2, 3
 # what wakes a sleeper (SleepSettings.wake; the id is the position): "exact" = any moving
-# partner; "speed" = only partners faster than the sleep speed (not exact, engine/dem/sleep.py)
+# partner; "speed" = only partners that moved more than the sleep speed allows (not exact,
+# engine/dem/sleep.py)
 SLEEP_WAKE_RULES = ("exact", "speed")
 WAKE_EXACT, WAKE_SPEED = 0, 1
 # wall kinds

@@ -40,6 +40,11 @@ FILL_PROTOCOLS: tuple[str, ...] = get_args(FillProtocol)
 FlankReference = Literal["crest", "axis"]
 FLANK_REFERENCES: tuple[str, ...] = get_args(FlankReference)
 
+#: What wakes a sleeping nut (engine.dem.state.SLEEP_WAKE_RULES, which owns the rules; a test ties
+#: the two): "exact" or the thresholds of "speed" (not exact: docs/stacking.md measured it)
+SleepRule = Literal["exact", "speed"]
+SLEEP_RULES: tuple[str, ...] = get_args(SleepRule)
+
 AngleMethod = Literal["silhouette", "surface"]
 ANGLE_METHODS: tuple[str, ...] = get_args(AngleMethod)
 
@@ -79,6 +84,7 @@ class StackingSettings:
     # resting bed chattering at 1-5 mm/s (docs/stacking.md). 2 mm/s is a sensible value to try
     sleep_speed: float = 0.0  # m/s
     sleep_time: float = 0.05  # s
+    sleep_rule: str = "exact"  # or "speed": it raised the paper angle by 2.0 +- 0.7 deg
     template: str = "nut"  # "nut", "sphere:R_mm" or the (x, y, z, r) mm rows as JSON text
     # cohesion energy density of the simplified JKR law (J/m3), read only when the contact
     # model's cohesion slot is "sjkr" (docs/physics.md); 0 = none
@@ -183,6 +189,7 @@ SETTING_CHOICES: dict[str, tuple[str, ...]] = {
     "fill_protocol": FILL_PROTOCOLS,
     "angle_method": ANGLE_METHODS,
     "flank_from": FLANK_REFERENCES,
+    "sleep_rule": SLEEP_RULES,
 }
 
 

@@ -166,7 +166,7 @@ def run_stacking(
     dt = settings.time_step_fraction * rayleigh_time_step(
         r_min, params["nut.density"], params["nut.shear_modulus"], params["nut.poisson_ratio"]
     )
-    sleep = (SleepSettings(settings.sleep_speed, settings.sleep_time)
+    sleep = (SleepSettings(settings.sleep_speed, settings.sleep_time, settings.sleep_rule)
              if settings.sleep_speed > 0 else None)
     sim = Simulation(materials, pairs, dt=dt, model=spec, body_capacity=256, sleep=sleep)
     rc = settings.cylinder_diameter_mm / 2000.0

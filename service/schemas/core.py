@@ -18,6 +18,7 @@ from engine.scenes.presets import (
     FillProtocol,
     FlankReference,
     PresetName,
+    SleepRule,
 )
 from service.schemas.types import JsonInt, json_int
 from service.store.states import JobKindName, JobStatusName, WorkerState
@@ -143,6 +144,9 @@ class StackingOverrides(_In):
                                         description="m/s; 0: no sleeping bodies "
                                                     "(docs/stacking.md)")
     sleep_time: float | None = _ranged("sleep_time")
+    sleep_rule: SleepRule | None = Field(
+        None, description="what wakes a sleeping nut: exact (the default) or speed "
+                          "(thresholds, not exact; docs/stacking.md)")
     n_sectors: _ranged_int("n_sectors") | None = Field(None)  # type: ignore[valid-type]
     n_views: _ranged_int("n_views") | None = Field(None)  # type: ignore[valid-type]
 
