@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from collections import namedtuple
 
-from engine.dem.jit import njit
+from engine.dem.jit import njit, njit_inline
 from engine.dem.kinematics import is_still, point_velocity
 from engine.dem.materials import (
     COHESION_OFF,
@@ -75,7 +75,7 @@ def apply_force(bodies, b, f, cx, cy, cz, sign):
     torque[b, 2] += rx * fy - ry * fx
 
 
-@njit
+@njit_inline
 def contact(bodies, spheres, tables, model, dt, i, other, n, overlap, hist, roll, h):
     """Force and torques of one contact of sphere i (body a) with ``other``; adds them to the
     bodies' accumulators (the reaction to a's partner unless it is a wall).
@@ -182,7 +182,7 @@ def contact(bodies, spheres, tables, model, dt, i, other, n, overlap, hist, roll
         rolling_epsd(bodies, c, sn, mu_r, afn, i_rel, model.epsd_damping_ratio, roll, h, dt)
 
 
-@njit
+@njit_inline
 def type_a_torque(model, bodies, b, t, dt):
     """Body b's torque this step (3-tuple t, from its contacts) with its summed type A rolling
     moment bodies.roll[b] applied as the rolling_limit slot says. Called by the integrator."""

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 
 from engine.dem.contact import Other, clear_history, contact
-from engine.dem.jit import njit
+from engine.dem.jit import njit, njit_inline
 from engine.dem.state import ASLEEP, BODY_FREE, BODY_INACTIVE, WALL_PLANE
 
 
@@ -67,7 +67,7 @@ def cylinder_overlap(o, axis, along, r, radius, length):
     return -1.0, (0.0, 0.0, 0.0)
 
 
-@njit
+@njit_inline
 def wall_overlap(walls, w, px, py, pz, r, grow):
     """Overlap (and normal) of the sphere at (px, py, pz), radius r, with active wall w; with
     ``grow`` > 0 the sphere's radius and a plate's extent are grown by it (the candidate
