@@ -211,11 +211,13 @@ def clear_history(hist, roll, h):
 
 
 @njit
-def pair_forces(bodies, spheres, pairs, tables, model, n_pairs, dt):
+def pair_forces(bodies, spheres, pairs, tables, model, n_pairs, dt, sleeping):
     """Forces of all sphere-sphere contacts in the Verlet list. Returns the contact count.
 
-    A pair whose two bodies are both still (asleep, or fixed at rest, one of them asleep) is
-    skipped: neither side moves, so its force and history stay as they are (engine/dem/sleep.py).
+    With ``sleeping`` (sleeping bodies enabled), a pair whose two bodies are both still (asleep,
+    or fixed at rest, one of them asleep) is skipped: neither side moves, so its force and
+    history stay as they are (engine/dem/sleep.py). Without it no body sleeps, and the pair's
+    bodies are not even looked up unless its spheres touch (10 % of this loop on a 500-nut pile).
     """
     s_pos = spheres.pos
     asleep = bodies.asleep
@@ -223,10 +225,11 @@ def pair_forces(bodies, spheres, pairs, tables, model, n_pairs, dt):
     for k in range(n_pairs):
         i = pairs.i[k]
         j = pairs.j[k]
-        a = spheres.body[i]
-        b = spheres.body[j]
-        if asleep[a] + asleep[b] > 0 and is_still(bodies, a) and is_still(bodies, b):
-            continue
+        if sleeping:
+            a = spheres.body[i]
+            b = spheres.body[j]
+            if asleep[a] + asleep[b] > 0 and is_still(bodies, a) and is_still(bodies, b):
+                continue
         dx = s_pos[i, 0] - s_pos[j, 0]
         dy = s_pos[i, 1] - s_pos[j, 1]
         dz = s_pos[i, 2] - s_pos[j, 2]
@@ -240,7 +243,7 @@ def pair_forces(bodies, spheres, pairs, tables, model, n_pairs, dt):
         n_contacts += 1
         dist = math.sqrt(d2)
         n = (dx / dist, dy / dist, dz / dist)
-        other = Other(b, rj, spheres.type[j], (0.0, 0.0, 0.0))
+        other = Other(spheres.body[j], rj, spheres.type[j], (0.0, 0.0, 0.0))
         contact(bodies, spheres, tables, model, dt, i, other, n, rsum - dist, pairs.hist,
                 pairs.roll, k)
     return n_contacts

@@ -74,7 +74,8 @@ def run_steps(nsteps, config, bodies, spheres, pairs, walls, tethers, tables, mo
                 bodies.force[b, k] = 0.0
                 bodies.torque[b, k] = 0.0
             bodies.roll[b] = 0.0
-        nc = pair_forces(bodies, spheres, pairs, tables, model, n_pairs, dt)
+        nc = pair_forces(bodies, spheres, pairs, tables, model, n_pairs, dt,
+                         config.sleep_speed > 0.0)
         nc += wall_forces(bodies, spheres, walls, tables, model, stats[STAT_NWALLCAND], nw, dt)
         if tethers.shell.shape[0] > 0:
             nc += cavity_forces(bodies, spheres, tethers, tables, model, dt)
