@@ -152,6 +152,8 @@ def main() -> None:
     ap.add_argument("--replicate-from", type=int, default=0,
                     help="run replicates from this index on (lower ones are run elsewhere)")
     ap.add_argument("--optimum", type=int, default=0, help="seeds at the study's optimum")
+    ap.add_argument("--optimum-from", type=int, default=0,
+                    help="first optimum seed index to run (extend a stored benchmark)")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--runs", default="", help="comma-separated run numbers (default all 17)")
     ap.add_argument("--model", action="append", default=[], metavar="SLOT=VARIANT")
@@ -184,7 +186,7 @@ def main() -> None:
     for i in runs:
         for j in range(args.replicate_from, args.replicates):
             tasks.append((f"bbd{i:02d}", bbd_parameters(i - 1), 1000 * i + j))
-    for j in range(args.optimum):
+    for j in range(args.optimum_from, args.optimum):
         tasks.append(("optimum", {**STUDY_ASCENT_HOLD, **STUDY_OPTIMUM}, 50000 + j))
     rows, todo = [], []
     for label, params, seed in tasks:
