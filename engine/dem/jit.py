@@ -95,8 +95,8 @@ def njit_inline(func):
     inside another kernel's loop with the state records as arguments: LLVM leaves a large
     function such as ``contact.contact`` out of line, and a call then passes every array of
     every record (their pointers, shapes and strides: some 300 machine words), which cost
-    about 45 % of the pair forces (measured: 169 us against 93 us for the 7247 listed pairs of
-    a 500-nut pile, the same forces to the bit)."""
+    about half of the pair forces' time (docs/engine.md, "Compilation"; the same forces to the
+    bit)."""
     return numba.njit(_nrt=False, inline="always", **JIT_OPTIONS)(func)
 
 

@@ -79,12 +79,12 @@ class StackingSettings:
     final_settle_cap: float = 2.0
     min_stage_time: float = 0.1  # s, a settle stage lasts at least this long
     # sleeping bodies (docs/engine.md): a nut calmer than sleep_speed for sleep_time is frozen
-    # until something moving comes within reach; 0 (the default) turns it off: on the 500-nut
-    # test the exact wake rule let at most 12 nuts sleep, and EDEM's raw type A torque keeps a
-    # resting bed chattering at 1-5 mm/s (docs/stacking.md). 2 mm/s is a sensible value to try
+    # until something moving comes within reach; 0 (the default) turns it off. On the 500-nut
+    # test the exact rule let at most 12 nuts sleep; the speed rule let 240-292 sleep, saved
+    # 8.6 % of CPU and raised the angle by 2.0 +- 0.7 deg (docs/stacking.md)
     sleep_speed: float = 0.0  # m/s
     sleep_time: float = 0.05  # s
-    sleep_rule: str = "exact"  # or "speed": it raised the paper angle by 2.0 +- 0.7 deg
+    sleep_rule: str = "exact"  # or "speed" (thresholds, not exact)
     template: str = "nut"  # "nut", "sphere:R_mm" or the (x, y, z, r) mm rows as JSON text
     # cohesion energy density of the simplified JKR law (J/m3), read only when the contact
     # model's cohesion slot is "sjkr" (docs/physics.md); 0 = none
