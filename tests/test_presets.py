@@ -153,6 +153,9 @@ def test_the_light_vocabulary_matches_the_measurement():
     from engine.scenes.presets import FLANK_REFERENCES
 
     assert FLANK_REFERENCES == MEASURED
+
+
+def test_the_sleep_rules_are_the_engines():
     from engine.dem.state import SLEEP_WAKE_RULES
     from engine.scenes.presets import SLEEP_RULES
 

@@ -169,14 +169,13 @@ def count_calm(bodies, config):
     sleep_speed x sleep_time of the spell's anchor pose (module docstring)."""
     s2 = config.sleep_speed * config.sleep_speed
     reach = config.sleep_speed * config.sleep_time
-    v = bodies.vel
     w = bodies.omega
     n = 0
     for b in range(config.nb):
         if bodies.state[b] != BODY_FREE or bodies.asleep[b] != AWAKE:
             continue
         if config.sleep_wake == WAKE_EXACT:
-            v2 = v[b, 0] * v[b, 0] + v[b, 1] * v[b, 1] + v[b, 2] * v[b, 2]
+            v2 = _speed2(bodies, b)
             w2 = (w[b, 0] * w[b, 0] + w[b, 1] * w[b, 1] + w[b, 2] * w[b, 2]) * \
                 bodies.bound[b] ** 2
             if v2 < s2 and w2 < s2:
