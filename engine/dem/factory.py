@@ -4,7 +4,8 @@ The region is an upright cylinder (a "virtual plane" with some depth above the t
 as EDEM's factories are). Each clump gets a uniformly random orientation, a size scale drawn
 from a normal distribution (mean 1, clipped at +-3 sd) and the factory's initial velocity.
 Placement is checked element sphere against element sphere, so clumps may nest as they would
-fall, never overlap; a spot that fails is redrawn up to ``attempts`` times.
+fall, never overlap; a spot that fails is redrawn up to ``attempts`` times. The tries run in a
+kernel (``_place``): once the heap reaches the region a batch takes hundreds of them.
 """
 
 from __future__ import annotations
@@ -14,7 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine.dem.simulation import Simulation, quat_to_matrix, random_quaternions
+from engine.dem.jit import njit
+from engine.dem.kinematics import quat_to_matrix
+from engine.dem.simulation import Simulation
 from engine.dem.templates import ClumpTemplate
 
 
@@ -45,14 +48,23 @@ class Factory:
         """Try to add n clumps; returns the new body indices (fewer when the region is full)."""
         reg = self.region
         tpl = self.template
-        # element spheres already in or near the region
+        # element spheres already in or near the region, then room for the new ones
         act = sim.active()
         near = act[sim.b_pos[act, 2] + sim.b_bound[act] > reg.z_low - tpl.bounding_radius]
-        pos_list, rad_list = [], []
+        n_el = tpl.sphere_radius.size
         if near.size:
             sp, sr, _ = sim.sphere_state(near)
-            pos_list.append(sp)
-            rad_list.append(sr)
+        else:
+            sp, sr = np.zeros((0, 3)), np.zeros(0)
+        n_ex = sr.size
+        ex_p = np.empty((n_ex + n * n_el, 3))
+        ex_r = np.empty(n_ex + n * n_el)
+        ex_p[:n_ex] = sp
+        ex_r[:n_ex] = sr
+        q = np.empty(4)
+        centre = np.empty(3)
+        rot = np.empty((3, 3))
+        world = np.empty((n_el, 3))
         placed: list[int] = []
         for _ in range(n):
             scale = 1.0
@@ -61,34 +73,83 @@ class Factory:
                                       self.min_scale(), 1.0 + 3.0 * self.size_sd))
             local = tpl.sphere_pos * scale
             radius = tpl.sphere_radius * scale
-            existing_p = np.concatenate(pos_list) if pos_list else np.zeros((0, 3))
-            existing_r = np.concatenate(rad_list) if rad_list else np.zeros(0)
-            for _try in range(self.attempts):
-                q = random_quaternions(rng, 1)[0]
-                R = quat_to_matrix(q)
-                world = local @ R.T
-                # centre so that every element lies inside the region
-                ext_xy = np.sqrt(world[:, 0] ** 2 + world[:, 1] ** 2)  # bound, conservative
-                reach = float(np.max(ext_xy + radius))
-                if reach >= reg.radius:
-                    continue
-                rr = (reg.radius - reach) * math.sqrt(rng.random())
-                th = 2.0 * math.pi * rng.random()
-                zlo = reg.z_low + float(np.max(radius - world[:, 2]))
-                zhi = reg.z_high - float(np.max(radius + world[:, 2]))
-                if zhi <= zlo:
-                    continue
-                centre = np.array([reg.x + rr * math.cos(th), reg.y + rr * math.sin(th),
-                                   zlo + (zhi - zlo) * rng.random()])
-                spheres = world + centre
-                if existing_r.size:
-                    d = np.linalg.norm(spheres[:, None, :] - existing_p[None, :, :], axis=2)
-                    if np.any(d < radius[:, None] + existing_r[None, :]):
-                        continue
-                b = sim.add_body(tpl, self.material, centre, q, velocity=self.velocity,
-                                 scale=scale)
-                placed.append(b)
-                pos_list.append(spheres)
-                rad_list.append(radius)
-                break
+            if not _place(rng, local, radius, reg.x, reg.y, reg.radius, reg.z_low, reg.z_high,
+                          ex_p, ex_r, n_ex, self.attempts, q, centre, rot, world):
+                continue
+            b = sim.add_body(tpl, self.material, centre.copy(), q.copy(),
+                             velocity=self.velocity, scale=scale)
+            placed.append(b)
+            ex_p[n_ex:n_ex + n_el] = world + centre
+            ex_r[n_ex:n_ex + n_el] = radius
+            n_ex += n_el
         return placed
+
+
+@njit
+def _place(rng, local, radius, x0, y0, region_radius, z_low, z_high, ex_p, ex_r, n_ex,
+           attempts, q, centre, rot, world):
+    """Draw up to ``attempts`` random orientations and spots for one clump (element offsets
+    ``local``, radii ``radius``) inside the region until its spheres overlap none of the
+    ``n_ex`` spheres ``ex_p``/``ex_r``; writes the orientation q (w, x, y, z), the centre and
+    the element offsets in world axes (``world``) and returns True, or False when none fits.
+
+    The draws per try are those of ``simulation.random_quaternions`` (Shoemake's method,
+    three uniforms), then the radius and angle of the spot and its height, each only when the
+    previous test passed: the same stream and the same arithmetic as the NumPy version it
+    replaced, so the same spots to the bit. A crowded region takes hundreds of tries per batch:
+    at the screening box's high-friction corner the fill of a ``quick`` run took 69 s with the
+    tries in NumPy and 22-29 s here (benchmarks/README.md).
+    """
+    n_el = local.shape[0]
+    two_pi = 2.0 * math.pi
+    for _try in range(attempts):
+        u1 = rng.random()
+        u2 = rng.random()
+        u3 = rng.random()
+        a = math.sqrt(1.0 - u1)
+        b = math.sqrt(u1)
+        q[0] = b * math.cos(two_pi * u3)
+        q[1] = a * math.sin(two_pi * u2)
+        q[2] = a * math.cos(two_pi * u2)
+        q[3] = b * math.sin(two_pi * u3)
+        quat_to_matrix(q, rot)
+        reach = -math.inf
+        lo = -math.inf
+        hi = -math.inf
+        for s in range(n_el):
+            for c in range(3):
+                world[s, c] = (local[s, 0] * rot[c, 0] + local[s, 1] * rot[c, 1]
+                               + local[s, 2] * rot[c, 2])
+            # every element inside the region: a bound on its horizontal reach, conservative
+            ext = math.sqrt(world[s, 0] * world[s, 0] + world[s, 1] * world[s, 1]) + radius[s]
+            reach = max(reach, ext)
+            lo = max(lo, radius[s] - world[s, 2])
+            hi = max(hi, radius[s] + world[s, 2])
+        if reach >= region_radius:
+            continue
+        rr = (region_radius - reach) * math.sqrt(rng.random())
+        th = two_pi * rng.random()
+        zlo = z_low + lo
+        zhi = z_high - hi
+        if zhi <= zlo:
+            continue
+        centre[0] = x0 + rr * math.cos(th)
+        centre[1] = y0 + rr * math.sin(th)
+        centre[2] = zlo + (zhi - zlo) * rng.random()
+        free = True
+        for s in range(n_el):
+            px = world[s, 0] + centre[0]
+            py = world[s, 1] + centre[1]
+            pz = world[s, 2] + centre[2]
+            for e in range(n_ex):
+                dx = px - ex_p[e, 0]
+                dy = py - ex_p[e, 1]
+                dz = pz - ex_p[e, 2]
+                if math.sqrt(dx * dx + dy * dy + dz * dz) < radius[s] + ex_r[e]:
+                    free = False
+                    break
+            if not free:
+                break
+        if free:
+            return True
+    return False
