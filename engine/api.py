@@ -171,6 +171,16 @@ def run_replicates(
 
 def warm_up() -> None:
     """Compile (or load from numba's disk cache) every kernel, so a first job is not slow."""
+    import numpy as np
+
+    from engine.dem.factory import CylinderRegion, Factory
+    from engine.dem.materials import Material, PairProperties
+    from engine.dem.simulation import Simulation
     from engine.dem.simulation import warm_up as _warm
+    from engine.dem.templates import NUT_TEMPLATE
 
     _warm()
+    sim = Simulation([Material("nut", 875.0, 0.3, 7.5e6)],
+                     {("nut", "nut"): PairProperties(0.4, 0.5, 0.3)}, dt=2e-5)
+    Factory(NUT_TEMPLATE, "nut", CylinderRegion(0.0, 0.0, 0.04, 0.2, 0.25)).insert(
+        sim, 1, np.random.default_rng(0))  # the factory's placement kernel

@@ -73,8 +73,8 @@ class Factory:
                                       self.min_scale(), 1.0 + 3.0 * self.size_sd))
             local = tpl.sphere_pos * scale
             radius = tpl.sphere_radius * scale
-            if not _place(rng, local, radius, reg.x, reg.y, reg.radius, reg.z_low, reg.z_high,
-                          ex_p, ex_r, n_ex, self.attempts, q, centre, rot, world):
+            if not _place(rng, local, radius, (reg.x, reg.y, reg.radius, reg.z_low, reg.z_high),
+                          ex_p, ex_r, n_ex, self.attempts, (q, centre, rot, world)):
                 continue
             b = sim.add_body(tpl, self.material, centre.copy(), q.copy(),
                              velocity=self.velocity, scale=scale)
@@ -86,12 +86,12 @@ class Factory:
 
 
 @njit
-def _place(rng, local, radius, x0, y0, region_radius, z_low, z_high, ex_p, ex_r, n_ex,
-           attempts, q, centre, rot, world):
+def _place(rng, local, radius, region, ex_p, ex_r, n_ex, attempts, out):
     """Draw up to ``attempts`` random orientations and spots for one clump (element offsets
-    ``local``, radii ``radius``) inside the region until its spheres overlap none of the
-    ``n_ex`` spheres ``ex_p``/``ex_r``; writes the orientation q (w, x, y, z), the centre and
-    the element offsets in world axes (``world``) and returns True, or False when none fits.
+    ``local``, radii ``radius``) inside the region (x, y, radius, z_low, z_high) until its
+    spheres overlap none of the ``n_ex`` spheres ``ex_p``/``ex_r``; writes into out = (q,
+    centre, rot, world) the orientation q (w, x, y, z), the centre, the rotation matrix and the
+    element offsets in world axes and returns True, or False when none fits.
 
     The draws per try are those of ``simulation.random_quaternions`` (Shoemake's method,
     three uniforms), then the radius and angle of the spot and its height, each only when the
@@ -100,6 +100,8 @@ def _place(rng, local, radius, x0, y0, region_radius, z_low, z_high, ex_p, ex_r,
     at the screening box's high-friction corner the fill of a ``quick`` run took 69 s with the
     tries in NumPy and 22-29 s here (benchmarks/README.md).
     """
+    x0, y0, region_radius, z_low, z_high = region
+    q, centre, rot, world = out
     n_el = local.shape[0]
     two_pi = 2.0 * math.pi
     for _try in range(attempts):

@@ -620,7 +620,3 @@ def warm_up() -> None:
         sim.add_body(NUT_TEMPLATE, "nut", (0.001, 0, 0.023))
         sim.run(5)
         sim.kinetic_energy()
-    from engine.dem.factory import CylinderRegion, Factory
-
-    Factory(NUT_TEMPLATE, "nut", CylinderRegion(0.0, 0.0, 0.04, 0.2, 0.25)).insert(
-        sim, 1, np.random.default_rng(0))
