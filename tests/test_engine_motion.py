@@ -161,3 +161,48 @@ def test_raw_type_a_chatters_at_rest_and_the_limiter_removes_it():
     chatter = mu_r * m * G * radius * dt / tpl.inertia(NUT.density)[0]  # M dt / I
     assert spins["step"] < 1e-3 * chatter
     assert 0.1 * chatter < spins["none"] < 10.0 * chatter
+
+
+def test_series_cosine_and_sine_of_the_sub_rotations_agree_with_libm():
+    """integrate.cos_sin sums Taylor series below SERIES_MAX: within one rounding of libm there
+    (the omitted terms are below 3e-20), libm itself beyond."""
+    from engine.dem.integrate import SERIES_MAX, cos_sin
+
+    rng = np.random.default_rng(0)
+    xs = np.concatenate([rng.uniform(-SERIES_MAX, SERIES_MAX, 20000),
+                         np.geomspace(1e-12, SERIES_MAX, 2000), [0.0, SERIES_MAX, -SERIES_MAX]])
+    worst_c = worst_s = 0.0
+    for x in xs:
+        c, s = cos_sin(float(x))
+        worst_c = max(worst_c, abs(c - math.cos(x)) / math.ulp(math.cos(x)))
+        if x != 0.0:
+            worst_s = max(worst_s, abs(s - math.sin(x)) / math.ulp(math.sin(x)))
+        else:
+            assert s == 0.0 and c == 1.0
+    assert worst_c <= 1.0
+    assert worst_s <= 1.0
+    for x in (0.051, -0.3, 1.0, 3.0):
+        assert cos_sin(x) == (math.cos(x), math.sin(x))
+
+
+def test_rotors_two_at_a_time_match_one_at_a_time_to_the_bit():
+    """The integrator turns bodies in pairs (integrate.free_rotation_pair) only for speed."""
+    from engine.dem.integrate import free_rotation, free_rotation_pair
+
+    rng = np.random.default_rng(4)
+    for trial in range(200):
+        q = rng.normal(size=4)
+        p = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        p /= np.linalg.norm(p)
+        la = tuple(rng.normal(size=3) * 1e-4)
+        lb = tuple(rng.normal(size=3) * 1e-4)
+        inv_a = tuple(1.0 / rng.uniform(2e-7, 1e-6, 3))
+        inv_b = tuple(1.0 / rng.uniform(2e-7, 1e-6, 3))
+        dt = 2.7e-5 if trial % 2 else 1e-2  # the series and the libm branch
+        q1, p1, q2, p2 = q.copy(), p.copy(), q.copy(), p.copy()
+        free_rotation(q1, *la, inv_a, dt)
+        free_rotation(p1, *lb, inv_b, dt)
+        free_rotation_pair(q2, la, inv_a, p2, lb, inv_b, dt)
+        assert np.array_equal(q1, q2) and np.array_equal(p1, p2)
+        assert abs(np.linalg.norm(q1) - 1.0) < 1e-15

@@ -242,7 +242,8 @@ def pair_forces(bodies, spheres, pairs, tables, model, n_pairs, dt, sleeping):
             continue
         n_contacts += 1
         dist = math.sqrt(d2)
-        n = (dx / dist, dy / dist, dz / dist)
+        inv = 1.0 / dist
+        n = (dx * inv, dy * inv, dz * inv)
         other = Other(spheres.body[j], rj, spheres.type[j], (0.0, 0.0, 0.0))
         contact(bodies, spheres, tables, model, dt, i, other, n, rsum - dist, pairs.hist,
                 pairs.roll, k)

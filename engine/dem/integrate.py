@@ -9,79 +9,101 @@ from engine.dem.contact import type_a_torque
 from engine.dem.jit import njit
 from engine.dem.state import ASLEEP, BODY_FIXED, BODY_FREE, BODY_INACTIVE
 
+# Below this half angle (rad) cos_sin sums Taylor series: the first omitted terms, x^10/10! and
+# x^11/11!, are below 3e-20 of the result, far under the 1.1e-16 of a double's rounding.
+# A nut's half angle per step is about 1e-3 (100 rad/s x 2.7e-5 s / 2).
+SERIES_MAX = 0.05
+
 
 @njit
-def _quat_mul_axis(q, axis, c, s):
-    """q <- q * (c, s e_axis), c = cos(phi/2), s = sin(phi/2): a body-frame rotation by phi."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
+def cos_sin(x):
+    """(cos x, sin x): Taylor series up to x^9 for |x| <= SERIES_MAX, libm beyond. The two
+    libm calls were half of ``free_rotation``'s time; the series agrees with them to within
+    one rounding (tests/test_engine_motion.py)."""
+    if abs(x) > SERIES_MAX:
+        return math.cos(x), math.sin(x)
+    x2 = x * x
+    c = 1.0 - x2 * (1.0 / 2.0 - x2 * (1.0 / 24.0 - x2 * (1.0 / 720.0 - x2 * (1.0 / 40320.0))))
+    s = x * (1.0 - x2 * (1.0 / 6.0 - x2 * (1.0 / 120.0 - x2 * (1.0 / 5040.0
+                                                            - x2 * (1.0 / 362880.0)))))
+    return c, s
+
+
+@njit
+def _substep(axis, h, inv_i, lx, ly, lz, qw, qx, qy, qz):
+    """One exact rotation of the body by phi = h L_axis / I_axis about its principal axis:
+    returns the body-frame L (turned by -phi: it is fixed in space) and q * (cos phi/2,
+    sin phi/2 e_axis), all as scalars (a quaternion kept in an array made each sub-step wait
+    for its store to be read back)."""
     if axis == 0:
-        q[0] = w * c - x * s
-        q[1] = x * c + w * s
-        q[2] = y * c + z * s
-        q[3] = z * c - y * s
+        l_axis = lx
     elif axis == 1:
-        q[0] = w * c - y * s
-        q[1] = x * c - z * s
-        q[2] = y * c + w * s
-        q[3] = z * c + x * s
+        l_axis = ly
     else:
-        q[0] = w * c - z * s
-        q[1] = x * c + y * s
-        q[2] = y * c - x * s
-        q[3] = z * c + w * s
+        l_axis = lz
+    # one sine and one cosine of the half angle serve both the quaternion and L
+    ch, sh = cos_sin(0.5 * (h * l_axis * inv_i))
+    c = ch * ch - sh * sh
+    s = 2.0 * sh * ch
+    if axis == 0:
+        return (lx, c * ly + s * lz, -s * ly + c * lz,
+                qw * ch - qx * sh, qx * ch + qw * sh, qy * ch + qz * sh, qz * ch - qy * sh)
+    if axis == 1:
+        return (-s * lz + c * lx, ly, c * lz + s * lx,
+                qw * ch - qy * sh, qx * ch - qz * sh, qy * ch + qw * sh, qz * ch + qx * sh)
+    return (c * lx + s * ly, -s * lx + c * ly, lz,
+            qw * ch - qz * sh, qx * ch + qy * sh, qy * ch - qx * sh, qz * ch + qw * sh)
+
+
+# the NO_SQUISH sequence: axis and fraction of dt of each sub-rotation
+_AXES = (0, 1, 2, 1, 0)
+_FRACTIONS = (0.5, 0.5, 1.0, 0.5, 0.5)
 
 
 @njit
-def free_rotation(q, lx, ly, lz, inertia, dt):
+def _store_normalised(q, qw, qx, qy, qz):
+    norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    q[0] = qw / norm
+    q[1] = qx / norm
+    q[2] = qy / norm
+    q[3] = qz / norm
+
+
+@njit
+def free_rotation(q, lx, ly, lz, inv_inertia, dt):
     """Advance orientation q by dt under constant space angular momentum (free rigid rotor).
 
-    (lx, ly, lz) is the body-frame angular momentum. Symmetric splitting of the rotor
-    Hamiltonian into rotations about the principal axes, 1(h/2) 2(h/2) 3(h) 2(h/2) 1(h/2)
-    (Dullweber, Leimkuhler & McLachlan 1997, "NO_SQUISH"): each sub-step is an exact rotation,
-    so |L| is kept exactly and the energy error stays bounded (symplectic, second order).
+    (lx, ly, lz) is the body-frame angular momentum, inv_inertia the 3-tuple 1/I of the
+    principal moments. Symmetric splitting of the rotor Hamiltonian into rotations about the
+    principal axes, 1(h/2) 2(h/2) 3(h) 2(h/2) 1(h/2) (Dullweber, Leimkuhler & McLachlan 1997,
+    "NO_SQUISH"): each sub-step is an exact rotation, so |L| is kept exactly and the energy
+    error stays bounded (symplectic, second order).
     """
-    for step in range(5):
-        if step == 0 or step == 4:
-            axis = 0
-            h = 0.5 * dt
-        elif step == 1 or step == 3:
-            axis = 1
-            h = 0.5 * dt
-        else:
-            axis = 2
-            h = dt
-        if axis == 0:
-            l_axis = lx
-        elif axis == 1:
-            l_axis = ly
-        else:
-            l_axis = lz
-        phi = h * l_axis / inertia[axis]
-        # one sine and one cosine of the half angle serve both the quaternion and L
-        ch = math.cos(0.5 * phi)
-        sh = math.sin(0.5 * phi)
-        c = ch * ch - sh * sh
-        s = 2.0 * sh * ch
-        # the body turns by +phi about its axis, so L (fixed in space) turns by -phi in it
-        if axis == 0:
-            y = ly
-            z = lz
-            ly = c * y + s * z
-            lz = -s * y + c * z
-        elif axis == 1:
-            z = lz
-            x = lx
-            lz = c * z + s * x
-            lx = -s * z + c * x
-        else:
-            x = lx
-            y = ly
-            lx = c * x + s * y
-            ly = -s * x + c * y
-        _quat_mul_axis(q, axis, ch, sh)
-    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    for k in range(4):
-        q[k] /= norm
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    for k in range(5):
+        axis = _AXES[k]
+        lx, ly, lz, qw, qx, qy, qz = _substep(axis, _FRACTIONS[k] * dt, inv_inertia[axis],
+                                              lx, ly, lz, qw, qx, qy, qz)
+    _store_normalised(q, qw, qx, qy, qz)
+
+
+@njit
+def free_rotation_pair(q, la, inv_a, p, lb, inv_b, dt):
+    """``free_rotation`` of two bodies at once (orientations q and p, body-frame angular
+    momenta la and lb as 3-tuples), the same arithmetic for each: a rotor's five sub-steps
+    form one chain of dependent operations, and two independent chains side by side keep the
+    processor busy while each waits (the same results to the bit as one at a time)."""
+    aw, ax, ay, az = q[0], q[1], q[2], q[3]
+    bw, bx, by, bz = p[0], p[1], p[2], p[3]
+    l0, l1, l2 = la
+    m0, m1, m2 = lb
+    for k in range(5):
+        axis = _AXES[k]
+        h = _FRACTIONS[k] * dt
+        l0, l1, l2, aw, ax, ay, az = _substep(axis, h, inv_a[axis], l0, l1, l2, aw, ax, ay, az)
+        m0, m1, m2, bw, bx, by, bz = _substep(axis, h, inv_b[axis], m0, m1, m2, bw, bx, by, bz)
+    _store_normalised(q, aw, ax, ay, az)
+    _store_normalised(p, bw, bx, by, bz)
 
 
 @njit
@@ -100,6 +122,10 @@ def integrate(bodies, nb, gravity, dt, model):
     b_force = bodies.force
     b_torque = bodies.torque
     b_angmom = bodies.angmom
+    b_inertia = bodies.inertia
+    waiting = -1
+    w_l = (0.0, 0.0, 0.0)
+    w_inv = (1.0, 1.0, 1.0)
     for b in range(nb):
         st = b_state[b]
         if st == BODY_INACTIVE:
@@ -126,7 +152,18 @@ def integrate(bodies, nb, gravity, dt, model):
         lx = R[0, 0] * b_angmom[b, 0] + R[1, 0] * b_angmom[b, 1] + R[2, 0] * b_angmom[b, 2]
         ly = R[0, 1] * b_angmom[b, 0] + R[1, 1] * b_angmom[b, 1] + R[2, 1] * b_angmom[b, 2]
         lz = R[0, 2] * b_angmom[b, 0] + R[1, 2] * b_angmom[b, 1] + R[2, 2] * b_angmom[b, 2]
-        free_rotation(bodies.quat[b], lx, ly, lz, bodies.inertia[b], dt)
+        inv = (1.0 / b_inertia[b, 0], 1.0 / b_inertia[b, 1], 1.0 / b_inertia[b, 2])
+        # rotors go two at a time (free_rotation_pair); an odd one waits for the next
+        if waiting < 0:
+            waiting = b
+            w_l = (lx, ly, lz)
+            w_inv = inv
+        else:
+            free_rotation_pair(bodies.quat[waiting], w_l, w_inv, bodies.quat[b], (lx, ly, lz),
+                               inv, dt)
+            waiting = -1
+    if waiting >= 0:
+        free_rotation(bodies.quat[waiting], w_l[0], w_l[1], w_l[2], w_inv, dt)
 
 
 @njit

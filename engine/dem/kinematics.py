@@ -77,13 +77,17 @@ def update_kinematics(bodies, spheres, nb):
             continue
         R = bodies.rot[b]
         quat_to_matrix(bodies.quat[b], R)
-        # invI = R diag(1/I) R^T; a fixed body has no inverse inertia (it feels no torque)
+        # invI = R diag(1/I) R^T; a fixed body has no inverse inertia (it feels no torque).
+        # Three reciprocals, then products: 18 divisions per body took a third of this loop.
+        if st == BODY_FREE:
+            i0 = 1.0 / b_inertia[b, 0]
+            i1 = 1.0 / b_inertia[b, 1]
+            i2 = 1.0 / b_inertia[b, 2]
+        else:
+            i0 = i1 = i2 = 0.0
         for r in range(3):  # symmetric: the lower triangle mirrors the upper one
             for c in range(r, 3):
-                acc = 0.0
-                if st == BODY_FREE:
-                    for k in range(3):
-                        acc += R[r, k] * R[c, k] / b_inertia[b, k]
+                acc = R[r, 0] * R[c, 0] * i0 + R[r, 1] * R[c, 1] * i1 + R[r, 2] * R[c, 2] * i2
                 b_invI[b, r, c] = acc
                 b_invI[b, c, r] = acc
         if st == BODY_FREE:
