@@ -7,6 +7,7 @@ import pytest
 
 from engine.dem.materials import Material, PairProperties
 from engine.dem.simulation import Simulation, random_quaternions
+from engine.dem.state import STAT_NPAIRS
 from engine.dem.templates import NUT_TEMPLATE, make_template
 
 NUT = Material("nut", 875.4, 0.3, 7.5e6)
@@ -47,6 +48,12 @@ def test_verlet_list_matches_naive_search_on_dense_random_packing(seed):
     contacts = sim.contact_pairs()
     assert contacts == _naive_pairs(sim, 0.0)
     assert len(contacts) > 200  # dense: the test means something
+    # sorted by key (the merge that carries histories over relies on it), without a sort
+    n = int(sim.stats[STAT_NPAIRS])
+    assert n > 1000
+    keys = sim.p_key[:n]
+    assert np.all(np.diff(keys) > 0)
+    assert np.array_equal(keys, sim.p_i[:n] * sim.s_radius.shape[0] + sim.p_j[:n])
 
 
 def test_list_stays_complete_while_bodies_move():

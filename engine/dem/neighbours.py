@@ -2,6 +2,9 @@
 
 Broad phase on clump bounding spheres in a cell list, narrow phase on element spheres within
 r_i + r_j + skin; the list is sorted by pair key so contact histories carry over by a merge.
+The pairs are generated in key order (no sort) and each element sphere is first tested against
+the other clump's bounding sphere: a rebuild of a 500-nut pile takes about 270 us instead of
+650 (2026-12-21), with the same list.
 """
 
 from __future__ import annotations
@@ -85,7 +88,10 @@ def build_pairs(bodies, spheres, pairs, nb, skin, n_old):
 
     new_i = np.empty(cap, dtype=np.int64)
     new_j = np.empty(cap, dtype=np.int64)
+    near = np.empty(n_act, dtype=np.int64)  # the close bodies b > a of one body a
     n_new = 0
+    in_order = True
+    last_key = -1
     for a in range(nb):
         c = body_cell[a]
         if c < 0:
@@ -93,6 +99,7 @@ def build_pairs(bodies, spheres, pairs, nb, skin, n_old):
         cx = c % dims[0]
         cy = (c // dims[0]) % dims[1]
         cz = c // (dims[0] * dims[1])
+        m = 0
         for dz in range(-1, 2):
             z = cz + dz
             if z < 0 or z >= dims[2]:
@@ -118,23 +125,53 @@ def build_pairs(bodies, spheres, pairs, nb, skin, n_old):
                         lim = b_bound[a] + b_bound[b] + skin
                         if ddx * ddx + ddy * ddy + ddz * ddz >= lim * lim:
                             continue
-                        for si in range(b_first[a], b_first[a] + b_count[a]):
-                            for sj in range(b_first[b], b_first[b] + b_count[b]):
-                                ex = s_pos[si, 0] - s_pos[sj, 0]
-                                ey = s_pos[si, 1] - s_pos[sj, 1]
-                                ez = s_pos[si, 2] - s_pos[sj, 2]
-                                rl = s_radius[si] + s_radius[sj] + skin
-                                if ex * ex + ey * ey + ez * ez < rl * rl:
-                                    if n_new < cap:
-                                        new_i[n_new] = si
-                                        new_j[n_new] = sj
-                                    n_new += 1
+                        # insertion in ascending body order (a few tens at most)
+                        k = m
+                        while k > 0 and near[k - 1] > b:
+                            near[k] = near[k - 1]
+                            k -= 1
+                        near[k] = b
+                        m += 1
+        # element pairs sphere by sphere of a, then body by body in ascending order: with
+        # the bodies' sphere ranges ascending (as bodies are added) the keys i * ns_cap + j
+        # come out sorted, so the list needs no sort (a sort of 7000 keys was half a rebuild)
+        for si in range(b_first[a], b_first[a] + b_count[a]):
+            px = s_pos[si, 0]
+            py = s_pos[si, 1]
+            pz = s_pos[si, 2]
+            for t in range(m):
+                b = near[t]
+                # sphere si against b's bounding sphere first: a sphere of b within
+                # r_i + r_j + skin lies inside it (a relative margin covers rounding)
+                ex = px - b_pos[b, 0]
+                ey = py - b_pos[b, 1]
+                ez = pz - b_pos[b, 2]
+                rl = (s_radius[si] + b_bound[b] + skin) * (1.0 + 1e-9)
+                if ex * ex + ey * ey + ez * ez >= rl * rl:
+                    continue
+                for sj in range(b_first[b], b_first[b] + b_count[b]):
+                    ex = px - s_pos[sj, 0]
+                    ey = py - s_pos[sj, 1]
+                    ez = pz - s_pos[sj, 2]
+                    rl = s_radius[si] + s_radius[sj] + skin
+                    if ex * ex + ey * ey + ez * ez < rl * rl:
+                        if n_new < cap:
+                            new_i[n_new] = si
+                            new_j[n_new] = sj
+                        n_new += 1
+                        key = si * ns_cap + sj
+                        if key <= last_key:
+                            in_order = False
+                        last_key = key
     if n_new > cap:
         return -n_new
     keys = np.empty(n_new, dtype=np.int64)
     for k in range(n_new):
         keys[k] = new_i[k] * ns_cap + new_j[k]
-    order = np.argsort(keys, kind="mergesort")
+    if in_order:
+        order = np.arange(n_new)
+    else:  # sphere ranges out of body order: sort
+        order = np.argsort(keys, kind="mergesort")
     new_hist = np.zeros((n_new, 3))
     new_roll = np.zeros((n_new, 3))
     # merge with the old (sorted) list to carry the contact histories over
