@@ -221,6 +221,7 @@ def pair_forces(bodies, spheres, pairs, tables, model, n_pairs, dt, sleeping):
     """
     s_pos = spheres.pos
     asleep = bodies.asleep
+    live = pairs.live
     n_contacts = 0
     for k in range(n_pairs):
         i = pairs.i[k]
@@ -238,9 +239,12 @@ def pair_forces(bodies, spheres, pairs, tables, model, n_pairs, dt, sleeping):
         rsum = ri + rj
         d2 = dx * dx + dy * dy + dz * dz
         if d2 >= rsum * rsum:
-            clear_history(pairs.hist, pairs.roll, k)  # separated: its history is dropped
+            if live[k]:  # separated: its history is dropped
+                clear_history(pairs.hist, pairs.roll, k)
+                live[k] = 0
             continue
         n_contacts += 1
+        live[k] = 1
         dist = math.sqrt(d2)
         inv = 1.0 / dist
         n = (dx * inv, dy * inv, dz * inv)

@@ -32,7 +32,8 @@ def build_pairs(bodies, spheres, pairs, nb, skin, n_old):
     s_pos = spheres.pos
     s_radius = spheres.radius
     ns_cap = s_radius.shape[0]
-    p_i, p_j, p_key, p_hist, p_roll = pairs.i, pairs.j, pairs.key, pairs.hist, pairs.roll
+    p_i, p_j, p_key, p_hist, p_roll, p_live = (pairs.i, pairs.j, pairs.key, pairs.hist,
+                                               pairs.roll, pairs.live)
     cap = p_i.shape[0]
     # active bodies and the grid's extent
     n_act = 0
@@ -189,7 +190,11 @@ def build_pairs(bodies, spheres, pairs, nb, skin, n_old):
         p_i[k] = new_i[src]
         p_j[k] = new_j[src]
         p_key[k] = keys[src]
+        live = 0
         for m in range(3):
             p_hist[k, m] = new_hist[k, m]
             p_roll[k, m] = new_roll[k, m]
+            if new_hist[k, m] != 0.0 or new_roll[k, m] != 0.0:
+                live = 1
+        p_live[k] = live
     return n_new

@@ -210,15 +210,18 @@ class Simulation:
 
     def _alloc_pairs(self, cap: int) -> None:
         n = int(self.stats[S.STAT_NPAIRS]) if hasattr(self, "p_i") else 0
-        old = [getattr(self, a, None) for a in ("p_i", "p_j", "p_key", "p_hist", "p_roll")]
+        old = [getattr(self, a, None) for a in ("p_i", "p_j", "p_key", "p_hist", "p_roll",
+                                                 "p_live")]
         self.p_i = np.zeros(cap, dtype=np.int64)
         self.p_j = np.zeros(cap, dtype=np.int64)
         self.p_key = np.full(cap, np.iinfo(np.int64).max, dtype=np.int64)
         self.p_hist = np.zeros((cap, 3))
         self.p_roll = np.zeros((cap, 3))
+        self.p_live = np.zeros(cap, dtype=np.int8)
         if n > 0:
             for new, o in zip(
-                (self.p_i, self.p_j, self.p_key, self.p_hist, self.p_roll), old, strict=True
+                (self.p_i, self.p_j, self.p_key, self.p_hist, self.p_roll, self.p_live), old,
+                strict=True,
             ):
                 if o is not None:
                     new[:n] = o[:n]
@@ -535,7 +538,8 @@ class Simulation:
                          self.s_pos_build, self.s_wall_hist, self.s_wall_roll)
 
     def _pairs(self) -> S.Pairs:
-        return S.Pairs(self.p_i, self.p_j, self.p_key, self.p_hist, self.p_roll)
+        return S.Pairs(self.p_i, self.p_j, self.p_key, self.p_hist, self.p_roll,
+                       self.p_live)
 
     def _walls(self) -> S.Walls:
         return S.Walls(self.w_kind, self.w_point, self.w_dir, self.w_radius, self.w_length,

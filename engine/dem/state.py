@@ -24,7 +24,9 @@ Spheres (elements; capacity NS)
     space position (derived); pos_build (NS,3) position at the last list build; wall_hist,
     wall_roll (NS*NW,3) tangential / rolling history against each wall (row s * NW + w).
 Pairs (Verlet list; capacity NP), sorted by key = i * NS + j with i < j
-    i, j, key; hist (NP,3) tangential displacement xi; roll (NP,3) rolling moment (type C only).
+    i, j, key; hist (NP,3) tangential displacement xi; roll (NP,3) rolling moment (type C only);
+    live (NP,) int8, 0 only where both are zero (a separated pair reads one byte, not six
+    numbers, to know it has no history to drop).
 Walls (NW)
     kind 0 plane / 1 finite open cylinder; point (plane point, or cylinder base centre); axis
     (plane normal into the domain, or cylinder axis); radius (plane extent radius about its
@@ -61,7 +63,7 @@ Bodies = namedtuple(
 Spheres = namedtuple(
     "Spheres", ["local", "radius", "type", "body", "pos", "pos_build", "wall_hist", "wall_roll"]
 )
-Pairs = namedtuple("Pairs", ["i", "j", "key", "hist", "roll"])
+Pairs = namedtuple("Pairs", ["i", "j", "key", "hist", "roll", "live"])
 Tethers = namedtuple("Tethers", ["shell", "sphere", "offset", "radius", "type", "hist", "roll"])
 Walls = namedtuple("Walls", ["kind", "point", "axis", "radius", "length", "vel", "type", "active",
                              "point_build", "cand"])
