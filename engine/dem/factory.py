@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from engine.dem.jit import njit
-from engine.dem.kinematics import quat_to_matrix
+from engine.dem.kinematics import quat_to_matrix, uniform_quaternion
 from engine.dem.simulation import Simulation
 from engine.dem.templates import ClumpTemplate
 
@@ -93,10 +93,11 @@ def _place(rng, local, radius, region, ex_p, ex_r, n_ex, attempts, out):
     centre, rot, world) the orientation q (w, x, y, z), the centre, the rotation matrix and the
     element offsets in world axes and returns True, or False when none fits.
 
-    The draws per try are those of ``simulation.random_quaternions`` (Shoemake's method,
-    three uniforms), then the radius and angle of the spot and its height, each only when the
-    previous test passed: the same stream and the same arithmetic as the NumPy version it
-    replaced, so the same spots to the bit. A crowded region takes hundreds of tries per batch:
+    The draws per try are three uniforms for the orientation (``uniform_quaternion``, as in
+    ``simulation.random_quaternions``), then the radius and angle of the spot and its height,
+    each only when the previous test passed: the same stream and the same arithmetic as the
+    NumPy version it replaced, so the same spots to the bit. A crowded region takes hundreds of
+    tries per batch:
     at the screening box's high-friction corner the fill of a ``quick`` run took 69 s with the
     tries in NumPy and 22-29 s here (benchmarks/README.md).
     """
@@ -108,12 +109,7 @@ def _place(rng, local, radius, region, ex_p, ex_r, n_ex, attempts, out):
         u1 = rng.random()
         u2 = rng.random()
         u3 = rng.random()
-        a = math.sqrt(1.0 - u1)
-        b = math.sqrt(u1)
-        q[0] = b * math.cos(two_pi * u3)
-        q[1] = a * math.sin(two_pi * u2)
-        q[2] = a * math.cos(two_pi * u2)
-        q[3] = b * math.sin(two_pi * u3)
+        uniform_quaternion(u1, u2, u3, q)
         quat_to_matrix(q, rot)
         reach = -math.inf
         lo = -math.inf

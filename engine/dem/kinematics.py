@@ -3,6 +3,8 @@ positions (engine/dem/state.py describes the records)."""
 
 from __future__ import annotations
 
+import math
+
 from engine.dem.jit import njit
 from engine.dem.state import ASLEEP, AWAKE, BODY_FIXED, BODY_FREE, BODY_INACTIVE
 
@@ -20,6 +22,19 @@ def quat_to_matrix(q, out):
     out[2, 0] = 2.0 * (x * z - w * y)
     out[2, 1] = 2.0 * (y * z + w * x)
     out[2, 2] = 1.0 - 2.0 * (x * x + y * y)
+
+
+@njit
+def uniform_quaternion(u1, u2, u3, q):
+    """Write into q (w, x, y, z) the unit quaternion of three uniforms on [0, 1) by Shoemake's
+    method: uniformly distributed over orientations."""
+    a = math.sqrt(1.0 - u1)
+    b = math.sqrt(u1)
+    two_pi = 2.0 * math.pi
+    q[0] = b * math.cos(two_pi * u3)
+    q[1] = a * math.sin(two_pi * u2)
+    q[2] = a * math.cos(two_pi * u2)
+    q[3] = b * math.sin(two_pi * u3)
 
 
 @njit

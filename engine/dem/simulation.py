@@ -62,14 +62,11 @@ def check_time_step_fraction(fraction: float) -> float:
 
 def random_quaternions(rng: np.random.Generator, n: int) -> np.ndarray:
     """n uniformly distributed unit quaternions (w, x, y, z) (Shoemake's method)."""
-    u1, u2, u3 = rng.random((3, n))
-    a = np.sqrt(1.0 - u1)
-    b = np.sqrt(u1)
-    q = np.stack(
-        [a * np.sin(2 * np.pi * u2), a * np.cos(2 * np.pi * u2),
-         b * np.sin(2 * np.pi * u3), b * np.cos(2 * np.pi * u3)], axis=1
-    )
-    return q[:, [3, 0, 1, 2]]  # reorder so that w leads
+    u = rng.random((3, n))
+    q = np.empty((n, 4))
+    for k in range(n):
+        kinematics.uniform_quaternion(u[0, k], u[1, k], u[2, k], q[k])
+    return q
 
 
 def quat_to_matrix(q: Sequence[float] | np.ndarray) -> np.ndarray:
