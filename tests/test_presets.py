@@ -44,6 +44,12 @@ def test_presets_are_the_three_tests():
     ({"fill_protocol": "poured"}, "settings.fill_protocol", "overflow"),
     ({"n_particles": 0}, "settings.n_particles", "overflow protocol"),
     ({"colour": "red"}, "settings.colour", "unknown setting"),
+    # the factory region must hold the clump in every orientation (the nut: 24.8 mm long,
+    # 26.7 mm at its largest size scale); 20 mm deep made 201 of 500 nuts in the fill's cap
+    ({"factory_depth_mm": 20.0}, "settings.factory_depth_mm", "every orientation"),
+    ({"template": "sphere:20", "cylinder_diameter_mm": 40.0}, "settings.cylinder_diameter_mm",
+     "every orientation"),
+    ({"template": "bogus"}, "settings.template", "unknown template"),
 ])
 def test_bad_settings_are_refused_with_the_field_named(override, field, words):
     with pytest.raises(ParameterError) as err:

@@ -140,6 +140,7 @@ def test_every_override_has_a_range(api: TestClient, name: str, value: float) ->
     ({"n_particles": 10**6}, "n_particles"), ({"template": [[0, 0, 0, 1]] * 3}, "template"),
     ({"template": "x" * 10_000}, "template"), ({"template": "sphere:0"}, "template"),
     ({"template": {"a": 1}}, "template"), ({"no_such_setting": 1}, "no_such_setting"),
+    ({"factory_depth_mm": 20.0}, "factory_depth_mm"),  # too thin to hold a nut
 ])
 def test_overrides_refuse_wrong_types_and_sizes(api: TestClient, overrides: dict,
                                                 field: str) -> None:

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
+from functools import lru_cache
 from typing import Literal, get_args
 
 from engine.params import TIME_STEP_FRACTION_RANGE, ParameterError
@@ -119,7 +120,29 @@ class StackingSettings:
         if self.fill_protocol == "overflow":
             need("n_particles", self.n_particles >= 1,
                  "[1, 5000] (the overflow protocol generates exactly n_particles)")
+        # the factory draws orientations uniformly and places a clump only where it lies wholly
+        # inside its region, so the region must hold the largest clump in every orientation;
+        # a thinner one places few or none (a 20 mm region made 201 of 500 nuts in the 6 s cap)
+        across = 2.0 * clump_reach_mm(self.template) * (1.0 + 3.0 * self.size_sd)
+        need("factory_depth_mm", self.factory_depth_mm >= across,
+             f"[{across:.1f}, 1000] mm (the factory region must hold the clump in every "
+             f"orientation: {across:.1f} mm across at its largest size)")
+        need("cylinder_diameter_mm", self.cylinder_diameter_mm >= across + 2.0,
+             f"[{across + 2.0:.1f}, 1000] mm (the factory region, 1 mm inside the tube, must "
+             f"hold the clump in every orientation: {across:.1f} mm across at its largest size)")
         return self
+
+
+@lru_cache(maxsize=64)
+def clump_reach_mm(template: str) -> float:
+    """Radius (mm) of the sphere about its centre of mass that encloses the clump named by the
+    ``template`` setting, at size scale 1; ParameterError for a spec that is not a clump."""
+    from engine.dem.templates import template_from_spec  # NumPy only, no kernels
+
+    try:
+        return float(template_from_spec(template).bounding_radius) * 1e3
+    except ValueError as exc:
+        raise ParameterError("settings.template", str(exc)) from exc
 
 
 @dataclass(frozen=True)
