@@ -50,11 +50,18 @@ def test_presets_are_the_three_tests():
     ({"template": "sphere:20", "cylinder_diameter_mm": 40.0}, "settings.cylinder_diameter_mm",
      "every orientation"),
     ({"template": "bogus"}, "settings.template", "unknown template"),
+    ({"factory_radius_mm": 10.0}, "settings.factory_radius_mm", "every orientation"),
 ])
 def test_bad_settings_are_refused_with_the_field_named(override, field, words):
     with pytest.raises(ParameterError) as err:
         resolve_settings("paper", override)
     assert err.value.field == field and words in err.value.message
+
+
+def test_the_factory_region_is_inside_the_tube_unless_its_radius_is_set():
+    assert resolve_settings("paper", None).factory_radius_m() == pytest.approx(0.039)
+    wide = resolve_settings("paper", {"factory_radius_mm": 55.0})
+    assert wide.factory_radius_m() == pytest.approx(0.055)
 
 
 PROGRESS: list = []

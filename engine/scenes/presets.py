@@ -67,6 +67,7 @@ class StackingSettings:
     factory_speed: float = 0.5  # m/s downward
     factory_gap_mm: float = 20.0  # region bottom above the rim
     factory_depth_mm: float = 80.0  # region height
+    factory_radius_mm: float = 0.0  # region radius; 0 = the tube's radius less 1 mm
     size_sd: float = 0.025  # relative sd of the size scale (nut width sd / width, study 1)
     n_particles: int = 500  # overflow: generate exactly this many; flush: a cap (0 = none)
     max_particles: int = 600
@@ -127,10 +128,22 @@ class StackingSettings:
         need("factory_depth_mm", self.factory_depth_mm >= across,
              f"[{across:.1f}, 1000] mm (the factory region must hold the clump in every "
              f"orientation: {across:.1f} mm across at its largest size)")
-        need("cylinder_diameter_mm", self.cylinder_diameter_mm >= across + 2.0,
-             f"[{across + 2.0:.1f}, 1000] mm (the factory region, 1 mm inside the tube, must "
-             f"hold the clump in every orientation: {across:.1f} mm across at its largest size)")
+        if self.factory_radius_mm > 0.0:
+            need("factory_radius_mm", 2.0 * self.factory_radius_mm >= across,
+                 f"0 or [{across / 2:.1f}, 2500] mm (the factory region must hold the clump in "
+                 f"every orientation: {across:.1f} mm across at its largest size)")
+        else:
+            need("cylinder_diameter_mm", self.cylinder_diameter_mm >= across + 2.0,
+                 f"[{across + 2.0:.1f}, 1000] mm (the factory region, 1 mm inside the tube, "
+                 f"must hold the clump in every orientation: {across:.1f} mm across at its "
+                 "largest size)")
         return self
+
+    def factory_radius_m(self) -> float:
+        """The factory region's radius, m (the tube's radius less 1 mm unless set)."""
+        if self.factory_radius_mm > 0.0:
+            return self.factory_radius_mm / 1000.0
+        return self.cylinder_diameter_mm / 2000.0 - 0.001
 
 
 @lru_cache(maxsize=64)
@@ -187,6 +200,7 @@ SETTING_RANGES: dict[str, Range] = {
     "factory_speed": Range(0, 10, "m/s"),
     "factory_gap_mm": Range(0, 500, "mm"),
     "factory_depth_mm": Range(5, 1000, "mm"),
+    "factory_radius_mm": Range(0, 2500, "mm", note="(0: the tube's radius less 1 mm)"),
     "size_sd": Range(0, 0.2),
     "n_particles": Range(0, 5000),
     "max_particles": Range(1, 5000),

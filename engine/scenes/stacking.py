@@ -175,7 +175,7 @@ def run_stacking(
     sim.add_plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), "steel", extent=plate_r)
     cyl = sim.add_cylinder((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), rc, hc, "steel")
     region_z = hc + settings.factory_gap_mm / 1000.0
-    factory.region = CylinderRegion(0.0, 0.0, rc - 0.001, region_z,
+    factory.region = CylinderRegion(0.0, 0.0, settings.factory_radius_m(), region_z,
                                     region_z + settings.factory_depth_mm / 1000.0)
     factory.velocity = (0.0, 0.0, -settings.factory_speed)
 

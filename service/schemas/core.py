@@ -113,6 +113,7 @@ class StackingOverrides(_In):
     factory_speed: float | None = _ranged("factory_speed")
     factory_gap_mm: float | None = _ranged("factory_gap_mm")
     factory_depth_mm: float | None = _ranged("factory_depth_mm")
+    factory_radius_mm: float | None = _ranged("factory_radius_mm")
     size_sd: float | None = _ranged("size_sd")
     n_particles: _ranged_int("n_particles") | None = Field(  # type: ignore[valid-type]
         None, description="overflow: exactly this many (>= 1); flush: at most this many "
