@@ -51,11 +51,18 @@ def test_presets_are_the_three_tests():
      "every orientation"),
     ({"template": "bogus"}, "settings.template", "unknown template"),
     ({"factory_radius_mm": 10.0}, "settings.factory_radius_mm", "every orientation"),
+    ({"final_settle_min": 3.0}, "settings.final_settle_min", "final settle cap 2"),
 ])
 def test_bad_settings_are_refused_with_the_field_named(override, field, words):
     with pytest.raises(ParameterError) as err:
         resolve_settings("paper", override)
     assert err.value.field == field and words in err.value.message
+
+
+def test_a_longer_final_settle_is_part_of_the_protocol():
+    longer = resolve_settings("paper", {"final_settle_min": 2.0})
+    assert "after at least 2 s of final settling" in protocol_of(longer)
+    assert "settling" not in protocol_of(resolve_settings("paper", None))
 
 
 def test_the_factory_region_is_inside_the_tube_unless_its_radius_is_set():
@@ -109,6 +116,16 @@ def test_cohesion_settings_act_through_the_sjkr_law_only(small_overflow):
     # with the cohesion slot off the densities are not read: the same pile, bit for bit
     off = api.run_stacking_angle(preset="paper", seed=2, overrides=coh)
     assert off.angle_deg == small_overflow.angle_deg
+
+
+def test_the_final_settle_lasts_at_least_final_settle_min(small_overflow):
+    """The same run to the bit up to the final settle, which then lasts 0.4 s at least."""
+    r = api.run_stacking_angle(preset="paper", seed=2,
+                               overrides={**SMALL_OVERFLOW, "final_settle_min": 0.4})
+    before = small_overflow.stages
+    assert [s.steps for s in r.stages[:3]] == [s.steps for s in before[:3]]
+    assert before[3].sim_time_s < 0.4 <= r.stages[3].sim_time_s
+    assert "after at least 0.4 s of final settling" in r.protocol
 
 
 def test_lab_protocol_fills_flush_without_spilling():

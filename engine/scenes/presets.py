@@ -80,6 +80,9 @@ class StackingSettings:
     lift_clearance_mm: float = 3.0  # rim above the highest nut when the lift ends
     final_settle_cap: float = 2.0
     min_stage_time: float = 0.1  # s, a settle stage lasts at least this long
+    # s, the final settle lasts at least this long (0: min_stage_time). The rms criterion is met
+    # 0.1-0.2 s after the lift while the heap still slumps (docs/stacking.md, 2026-12-22)
+    final_settle_min: float = 0.0
     # sleeping bodies (docs/engine.md): a nut calmer than sleep_speed for sleep_time is frozen
     # until something moving comes within reach; 0 (the default) turns it off. On the 500-nut
     # test the exact rule let at most 12 nuts sleep; the speed rule let 240-292 sleep, saved
@@ -121,6 +124,8 @@ class StackingSettings:
         if self.fill_protocol == "overflow":
             need("n_particles", self.n_particles >= 1,
                  "[1, 5000] (the overflow protocol generates exactly n_particles)")
+        need("final_settle_min", self.final_settle_min <= self.final_settle_cap,
+             f"[0, final settle cap {self.final_settle_cap:g}] s")
         # the factory draws orientations uniformly and places a clump only where it lies wholly
         # inside its region, so the region must hold the largest clump in every orientation;
         # a thinner one places few or none (a 20 mm region made 201 of 500 nuts in the 6 s cap)
@@ -209,6 +214,7 @@ SETTING_RANGES: dict[str, Range] = {
     "landed_speed": Range(1e-5, 1.0, "m/s"),
     "lift_clearance_mm": Range(0, 100, "mm"),
     "min_stage_time": Range(0, 10, "s"),
+    "final_settle_min": Range(0, 60, "s", note="(not above final_settle_cap; 0: min_stage_time)"),
     "cohesion_nut_nut": Range(0, 1e6, "J/m3", note="(read with cohesion model sjkr)"),
     "cohesion_nut_steel": Range(0, 1e6, "J/m3", note="(read with cohesion model sjkr)"),
     "sleep_speed": Range(0, 0.1, "m/s", note="(0: no sleeping)"),
@@ -284,5 +290,7 @@ def protocol_of(settings: StackingSettings) -> str:
                 "down, overflow kept on the plate")
     else:
         fill = "filled flush to the rim"
+    settle = (f"; measured after at least {s.final_settle_min:g} s of final settling"
+              if s.final_settle_min > s.min_stage_time else "")
     return (f"{s.fill_protocol}: {s.cylinder_diameter_mm:g} x {s.cylinder_height_mm:g} mm tube, "
-            f"{fill}; lifted at {s.lift_speed:g} m/s; angle by {s.angle_method}")
+            f"{fill}; lifted at {s.lift_speed:g} m/s{settle}; angle by {s.angle_method}")

@@ -246,18 +246,17 @@ def run_stacking(
     act = sim.active()
     n_spilled = int(np.sum(np.hypot(sim.b_pos[act, 0], sim.b_pos[act, 1]) > rc)) + clock.removed
 
-    def settle(name: str, index: int, cap: float) -> None:
+    def settle(name: str, index: int, cap: float, min_time: float) -> None:
         t0, s0, w0 = stage(name, index)
         reason = "time cap"
         while sim.time - t0 < cap:
             clock.advance()
-            if sim.time - t0 >= settings.min_stage_time and clock.rms_speed() < \
-                    settings.settle_speed:
+            if sim.time - t0 >= min_time and clock.rms_speed() < settings.settle_speed:
                 reason = f"rms speed below {settings.settle_speed:g} m/s"
                 break
         close(name, reason, t0, s0, w0)
 
-    settle("settle", 1, settings.settle_cap)
+    settle("settle", 1, settings.settle_cap, settings.min_stage_time)
 
     # ---- lift
     t0, s0, w0 = stage("lift", 2)
@@ -286,7 +285,8 @@ def run_stacking(
     sim.w_active[cyl] = 0
     close("lift", reason, t0, s0, w0)
 
-    settle("settle2", 3, settings.final_settle_cap)
+    settle("settle2", 3, settings.final_settle_cap,
+           max(settings.min_stage_time, settings.final_settle_min))
     clock.stage = "measure"
     clock.report(force=True)
 

@@ -128,6 +128,7 @@ class StackingOverrides(_In):
     lift_clearance_mm: float | None = _ranged("lift_clearance_mm")
     final_settle_cap: float | None = _ranged("final_settle_cap")
     min_stage_time: float | None = _ranged("min_stage_time")
+    final_settle_min: float | None = _ranged("final_settle_min")
     template: str | None = Field(
         None, max_length=32, pattern=_TEMPLATE.pattern,
         description="'nut' (the study's clump) or 'sphere:R_mm' (one sphere, R in "
