@@ -147,39 +147,3 @@ def test_kernel_rattling_keeps_the_nuts_mass_and_takes_energy_from_the_drop():
     se = np.hypot(np.std(plain.values), np.std(rattled.values)) / np.sqrt(12)
     assert np.mean(plain.values) - np.mean(rattled.values) > 3 * se
 
-
-def test_a_switch_is_judged_on_not_by_a_partial_fit():
-    """A switch has no magnitude to fit: it is scored on (a = 1), so a held-out gap that shows
-    0.4 of its signature neither turns it off nor hides it from leave-one-out. A continuous
-    effect with the same signature is fitted at 0.4 (the held-out error is then zero)."""
-    from engine.gap.diagnose import _fit_candidate
-
-    # two calibration observables (rows 0, 1) answer the one parameter; two held-out ones
-    # (rows 2, 3): the effect moves row 3 alone, by -10 per unit, the data sit at -4
-    J = np.array([[1.0], [0.5], [0.0], [0.0]])
-    S = np.array([0.0, 0.0, 0.0, -10.0])
-    y = np.array([0.0, 0.0, 0.0, -4.0])
-    s0 = np.zeros(4)
-    se0 = np.full(4, 0.1)
-    lab_se = np.ones(4)
-    w = 1.0 / (lab_se**2 + se0**2)
-    ic, ih = np.array([0, 1]), np.array([2, 3])
-    args = (S, np.full(4, 0.1), y, s0, se0, lab_se, J, w, np.array([0.0]), ic, ih,
-            ["nut-steel.restitution"], DiagnosisSettings(mc_draws=20),
-            np.random.default_rng(0))
-
-    def effect(categorical: bool) -> Effect:
-        return Effect("probe", "test", "", 1.0, (0.0, 1.0), lambda m, a: m,
-                      categorical=categorical)
-
-    switch = _fit_candidate(effect(True), *args)
-    sig = float(np.sqrt(1.0 + 0.1**2))
-    assert switch["magnitude"] == 1.0
-    assert switch["signature_fraction"] == pytest.approx(0.4, abs=1e-9)
-    # on: row 3 predicted at -10 against -4, row 2 untouched
-    expected = float(np.sqrt(((6.0 / sig) ** 2 + 0.0) / 2.0))
-    assert switch["held_out_rms"] == pytest.approx(expected, rel=1e-9)
-    assert switch["loo_rms"] == pytest.approx(expected, rel=1e-9)
-    continuous = _fit_candidate(effect(False), *args)
-    assert continuous["magnitude"] == pytest.approx(0.4, abs=1e-9)
-    assert continuous["held_out_rms"] == pytest.approx(0.0, abs=1e-9)

@@ -431,7 +431,9 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         eff = EFFECTS[cand["effect"]]
         a = cand["magnitude"]
         theta = clip_params(np.array([cand["parameters"][p] - given[p] for p in params]))
-        m_eff = eff.apply(model.updated(parameters=theta), a)
+        # a switch is verified on, whatever fraction of its signature the fit took (one below
+        # one half used to be rounded off here, so its "verification" was the baseline)
+        m_eff = eff.apply(model.updated(parameters=theta), 1.0 if eff.categorical else a)
         v = evaluate(m_eff, obs, settings, seed)
         sv, sev = _arr(v, keys, 0), _arr(v, keys, 1)
         zv = (y - sv) / np.sqrt(lab_se**2 + sev**2)
@@ -581,23 +583,13 @@ def _fit_candidate(eff: Effect, S, S_se, y, s0, se0, lab_se, J, w, ridge, ic, ih
             return 0.0
         return float(min(max(np.sum(z_0[rows] * g[rows]) / gg, lo), hi))
 
-    # the fraction of the signature the held-out gap shows (for a switch, "how much of it")
-    fraction = best_a(S, y, s0, ih)
-    # a switch is on or off: its only model is magnitude 1, which has nothing to fit, so its
-    # held-out error there is already a prediction (and leave-one-out would be blind to a
-    # switch that moves one held-out observable alone: with that one left out there is no
-    # magnitude to estimate). A fitted fraction below one half must not turn it off either.
-    a_hat = 1.0 if eff.categorical else fraction
-
-    def magnitude(S_, y_, s_, rows) -> float:
-        return 1.0 if eff.categorical else best_a(S_, y_, s_, rows)
-
+    a_hat = best_a(S, y, s0, ih)
     z_fit = held_z(a_hat, S, y, s0)
     # leave-one-out over the held-out observables
     loo = []
     for j in ih:
         rows = ih[ih != j]
-        a_j = magnitude(S, y, s0, rows) if rows.size else a_hat
+        a_j = best_a(S, y, s0, rows) if rows.size else a_hat
         loo.append(held_z(a_j, S, y, s0)[j])
     loo_rms = float(np.sqrt(np.mean(np.square(loo)))) if loo else math.nan
     # seed-noise uncertainty: redraw the simulated baseline and signature within their se
@@ -605,8 +597,8 @@ def _fit_candidate(eff: Effect, S, S_se, y, s0, se0, lab_se, J, w, ridge, ic, ih
     for _ in range(settings.mc_draws):
         s_d = s0 + rng.standard_normal(s0.size) * se0
         S_d = S + rng.standard_normal(S.size) * S_se
-        draws_a.append(best_a(S_d, y, s_d, ih))
-        a_d = magnitude(S_d, y, s_d, ih)
+        a_d = best_a(S_d, y, s_d, ih)
+        draws_a.append(a_d)
         draws_rms.append(float(np.sqrt(np.mean(held_z(a_d, S_d, y, s_d)[ih] ** 2))))
     d = recal_fn_generic(J, y - s0 - a_hat * S, w, ridge, ic, params)
     theta0_delta = dict(zip(params, d.tolist(), strict=True))
@@ -615,8 +607,7 @@ def _fit_candidate(eff: Effect, S, S_se, y, s0, se0, lab_se, J, w, ridge, ic, ih
     pred = s0 + a_hat * S + (J @ d if params else 0.0)
     return {
         "effect": eff.name, "magnitude": a_hat, "unit": eff.unit,
-        "signature_fraction": fraction, "signature_fraction_sd": float(np.std(draws_a)),
-        "magnitude_sd": 0.0 if eff.categorical else float(np.std(draws_a)),
+        "magnitude_sd": float(np.std(draws_a)),
         "held_out_rms": float(np.sqrt(np.mean(z_fit[ih] ** 2))) if n_h else math.nan,
         "loo_rms": loo_rms, "loo_rms_sd": float(np.std(draws_rms)),
         "evidence_bic": -0.5 * chi2 - 0.5 * math.log(max(n_h, 1)),
