@@ -147,3 +147,37 @@ def test_kernel_rattling_keeps_the_nuts_mass_and_takes_energy_from_the_drop():
     se = np.hypot(np.std(plain.values), np.std(rattled.values)) / np.sqrt(12)
     assert np.mean(plain.values) - np.mean(rattled.values) > 3 * se
 
+
+
+def test_a_switch_is_verified_on_whatever_fraction_the_fit_took(monkeypatch):
+    """The held-out angle shows 0.4 of the lever's signature: the fit's fraction is 0.4, and
+    the verification must still simulate the lever on (it used to round 0.4 to off, which
+    made the "verified" model the baseline). The simulator is a stand-in with known answers:
+    the drops return 0.8 and 0.85 of the nut-steel restitution, the angle reads 40 deg, or
+    30 with the element lever."""
+    import engine.gap.diagnose as dg
+
+    def fake_evaluate(model, observations, settings, seed, only=None):
+        e = model.resolved_parameters()["nut-steel.restitution"]
+        lever = model.model.get("rolling_lever") == "element"
+        out = {}
+        for o in observations:
+            if only is not None and o.observable not in only:
+                continue
+            if o.observable == "stacking.angle":
+                out[o.key] = (30.0 if lever else 40.0, 0.5)
+            else:
+                out[o.key] = ((0.85 if "height_m" in o.conditions else 0.8) * e, 0.003)
+        return out
+
+    monkeypatch.setattr(dg, "evaluate", fake_evaluate)
+    e = STUDY_MEASURED["nut-steel.restitution"]
+    obs = [Observation("drop.restitution", {"plate": "steel"}, 0.8 * e, 0.022, 20),
+           Observation("drop.restitution", {"plate": "steel", "height_m": 0.05}, 0.85 * e,
+                       0.022, 20),
+           Observation("stacking.angle", {"preset": "quick"}, 36.0, 0.535, 20)]
+    report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)),
+                         DiagnosisSettings(effects=["lever"], mc_draws=20))
+    (lever,) = report["which"]["candidates"]
+    assert lever["magnitude"] == pytest.approx(0.4, abs=0.02)
+    assert lever["verified"]["simulated"]["stacking.angle[preset=quick]"] == 30.0
