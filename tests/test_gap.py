@@ -148,7 +148,6 @@ def test_kernel_rattling_keeps_the_nuts_mass_and_takes_energy_from_the_drop():
     assert np.mean(plain.values) - np.mean(rattled.values) > 3 * se
 
 
-
 def test_a_switch_is_verified_on_whatever_fraction_the_fit_took(monkeypatch):
     """The held-out angle shows 0.4 of the lever's signature: the fit's fraction is 0.4, and
     the verification must still simulate the lever on (it used to round 0.4 to off, which
