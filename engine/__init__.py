@@ -3,6 +3,7 @@
 Pure computation; importable without the service. SI units throughout.
 """
 
-ENGINE_VERSION = "0.1.0"
+# 0.2.0 (2026-12-22): type A rolling resistance stepped implicitly by default (docs/engine.md)
+ENGINE_VERSION = "0.2.0"
 
 __all__ = ["ENGINE_VERSION"]

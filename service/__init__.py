@@ -1,3 +1,3 @@
 """demcal service: FastAPI front, SQLite store, job queue, Python client and command line."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -54,6 +54,8 @@ VARIANT_TESTS = {
                                "test_raw_type_a_chatters_at_rest_and_the_limiter_removes_it",
     ("rolling_limit", "none"): "test_engine_motion.py::"
                                "test_raw_type_a_chatters_at_rest_and_the_limiter_removes_it",
+    ("rolling_limit", "implicit"): "test_implicit_type_a_holds_a_sphere_where_the_explicit_"
+                                   "steps_creep",
 }
 
 
@@ -271,12 +273,12 @@ def test_rolling_off_keeps_a_sphere_rolling():
     assert sim.b_vel[0, 0] == pytest.approx(v0, rel=1e-3)
 
 
-def _incline_sphere(angle_deg: float, mu_r: float, t_end: float):
+def _incline_sphere(angle_deg: float, mu_r: float, t_end: float, model=None):
     radius = 0.005
     pair = PairProperties(restitution=0.5, static_friction=1.0, rolling_friction=mu_r)
     dt = 0.2 * rayleigh_time_step(radius, NUT.density, NUT.shear_modulus, NUT.poisson_ratio)
     a = math.radians(angle_deg)
-    sim = _sim(pair, _tilted(angle_deg), dt, model={"rolling": "epsd"})
+    sim = _sim(pair, _tilted(angle_deg), dt, model=model or {"rolling": "epsd"})
     sim.add_plane((0, 0, 0), (0, 0, 1), "steel")
     tpl = sphere_template(radius)
     overlap = (tpl.mass(NUT.density) * G * math.cos(a)
@@ -307,6 +309,32 @@ def test_epsd_holds_a_sphere_below_its_limit_and_rolls_it_above():
     slope = np.polyfit(t[window], v[window], 1)[0]
     # 1 %: the moment is at its cap once mobilised (measured 0.09 %: the cap's F_n includes the
     # small normal oscillation left from the start)
+    assert slope == pytest.approx(5.0 / 7.0 * G * (math.sin(a) - mu_r * math.cos(a)), rel=0.01)
+
+
+def test_implicit_type_a_holds_a_sphere_where_the_explicit_steps_creep():
+    # type A on an incline (lever = R for a sphere, no slip with mu_s = 1): the moment mu_r F_n R
+    # can hold the sphere while tan(theta) < mu_r. Stepped explicitly the moment flips with the
+    # spin's direction every step and the sphere creeps down (measured 0.16 mm/s with `none`,
+    # 0.05 with `step`, both halving with the time step: a numerical rate, about M dt / I);
+    # stepped implicitly it holds exactly. Above the limit all three roll with
+    # a = 5/7 g (sin - mu_r cos).
+    mu_r = 0.3  # limit angle atan(0.3) = 16.7 deg
+    creep = {}
+    for limit in ("none", "step", "implicit"):
+        model = {"rolling": "type_a", "rolling_limit": limit}
+        t, x, _ = _incline_sphere(10.0, mu_r, 0.4, model=model)
+        late = t > 0.1  # after the landing at the static overlap
+        creep[limit] = x[late][-1] - x[late][0]
+    assert abs(creep["implicit"]) < 1e-12
+    # 0.3 s at 0.16 and 0.05 mm/s: 47 and 15 um; 3 um is far above rounding and below both
+    assert creep["none"] > 3e-6 and creep["step"] > 3e-6
+    angle = 20.0
+    a = math.radians(angle)
+    model = {"rolling": "type_a", "rolling_limit": "implicit"}
+    t, x, v = _incline_sphere(angle, mu_r, 0.3, model=model)
+    window = t > 0.05
+    slope = np.polyfit(t[window], v[window], 1)[0]
     assert slope == pytest.approx(5.0 / 7.0 * G * (math.sin(a) - mu_r * math.cos(a)), rel=0.01)
 
 

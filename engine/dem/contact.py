@@ -23,6 +23,7 @@ from engine.dem.materials import (
     NORMAL_HERTZ,
     ROLLING_LEVER_COM,
     ROLLING_LEVER_ELEMENT,
+    ROLLING_LIMIT_IMPLICIT,
     ROLLING_LIMIT_NONE,
     ROLLING_OFF,
     ROLLING_RELATIVE,
@@ -41,6 +42,7 @@ from engine.dem.submodels import (
     normal_hertz,
     normal_hertz_clipped,
     rolling_epsd,
+    rolling_limit_implicit,
     rolling_limit_none,
     rolling_limit_step,
     rolling_off,
@@ -193,6 +195,8 @@ def type_a_torque(model, bodies, b, t, dt):
     if model.rolling_limit == ROLLING_LIMIT_NONE:
         return rolling_limit_none(omega, m, t)
     angmom = (bodies.angmom[b, 0], bodies.angmom[b, 1], bodies.angmom[b, 2])
+    if model.rolling_limit == ROLLING_LIMIT_IMPLICIT:
+        return rolling_limit_implicit(bodies.inv_inertia[b], angmom, m, t, dt)
     return rolling_limit_step(omega, bodies.inv_inertia[b], angmom, m, t, dt)
 
 

@@ -109,6 +109,8 @@ MODEL_TABLE: dict[str, tuple[tuple[str, str], ...]] = {
     "rolling_limit": (
         ("step", "type_a limited so that one step cannot reverse the rotation (no chatter)"),
         ("none", "the raw constant torque, chatter at rest included (EDEM's behaviour)"),
+        ("implicit", "the constant torque stepped implicitly, as a set-valued law at rest: a "
+                     "body the moment can hold this step stops, otherwise M against its spin"),
     ),
 }
 
@@ -118,12 +120,15 @@ MODEL_CHOICES: dict[str, tuple[str, ...]] = {
 }
 
 # The default of each slot: its first variant, except where a later finding changed it without
-# renumbering the ids. rolling_limit: EDEM's type A is the raw torque (its documentation has no
-# limiter); on the study's overflowed stacking test the limiter flattened the piles by 2-6 deg
-# against EDEM's runs (docs/stacking.md), so the default follows EDEM.
+# renumbering the ids. rolling_limit: EDEM documents type A as the constant torque, which at rest
+# holds a body against any torque up to mu_r |F_n| L. Stepped explicitly (`none`, `step`) it
+# does not: a sphere on a slope it should hold creeps down at a rate proportional to the time
+# step, and the stacking test's heap never comes to rest (it slumps by 10+ deg over 20 s).
+# Stepped implicitly it holds, and the heap is at rest 0.5 s after the lift (docs/engine.md,
+# docs/stacking.md).
 MODEL_DEFAULTS: dict[str, str] = {
     **{slot: variants[0][0] for slot, variants in MODEL_TABLE.items()},
-    "rolling_limit": "none",
+    "rolling_limit": "implicit",
 }
 
 
@@ -152,6 +157,7 @@ COHESION_OFF = model_id("cohesion", "off")
 COHESION_SJKR = model_id("cohesion", "sjkr")
 ROLLING_LIMIT_STEP = model_id("rolling_limit", "step")
 ROLLING_LIMIT_NONE = model_id("rolling_limit", "none")
+ROLLING_LIMIT_IMPLICIT = model_id("rolling_limit", "implicit")
 
 MODEL_OPTIONS_DEFAULTS: dict[str, float] = {
     "epsd_damping_ratio": 0.3,  # eta_r of the type C viscous part

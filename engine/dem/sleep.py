@@ -23,10 +23,10 @@ has one.
 
 The ``speed`` rule (``SleepSettings.wake``) is the islands-and-thresholds rule of game physics
 engines and is NOT exact. It judges a body by how far it has moved rather than by its
-instantaneous speeds, because EDEM's raw type A rolling torque (the default) turns a resting
-clump's angular velocity round every step: on the 500-nut stacking test the resting nuts'
-|omega| x bounding radius reached 2-4 mm/s while their points moved 0.014 mm (median) in
-0.05 s. Under this rule:
+instantaneous speeds, because the raw type A rolling torque (``rolling_limit = none``, the
+default until 2026-12-22) turns a resting clump's angular velocity round every step: on the
+500-nut stacking test the resting nuts' |omega| x bounding radius reached 2-4 mm/s while their
+points moved 0.014 mm (median) in 0.05 s. Under this rule:
 
 * a free awake body is *calm* while every point of it stays within sleep_speed x sleep_time of
   where it was when its calm spell began (the spell's anchor pose); leaving that ball starts a

@@ -346,3 +346,37 @@ def rolling_limit_step(omega, inv_i, angmom, m, t, dt):
         ty -= m * uy
         tz -= m * uz
     return tx, ty, tz
+
+
+@njit
+def rolling_limit_implicit(inv_i, angmom, m, t, dt):
+    """Type A moment M stepped implicitly (backward Euler of the set-valued law): at rest the
+    moment is any torque up to M, as static friction is any force up to mu_s F_n. If a moment
+    of at most M can bring the body's angular momentum to zero this step (|L + dt T| <= M dt),
+    it does, and the body stops; otherwise M acts against the angular velocity the body would
+    have without it, limited as in ``rolling_limit_step`` so that it never reverses it. An
+    explicit step applies the full M along a direction that flips every step at rest, and the
+    body creeps by about M dt / I (docs/engine.md). inv_i: the body's space inverse inertia
+    (3,3); angmom: its angular momentum (3-tuple). Returns the total torque."""
+    tx, ty, tz = t
+    lx = angmom[0] + dt * tx
+    ly = angmom[1] + dt * ty
+    lz = angmom[2] + dt * tz
+    l_mag = math.sqrt(lx * lx + ly * ly + lz * lz)
+    if l_mag <= m * dt:
+        return -angmom[0] / dt, -angmom[1] / dt, -angmom[2] / dt
+    ux = inv_i[0, 0] * lx + inv_i[0, 1] * ly + inv_i[0, 2] * lz
+    uy = inv_i[1, 0] * lx + inv_i[1, 1] * ly + inv_i[1, 2] * lz
+    uz = inv_i[2, 0] * lx + inv_i[2, 1] * ly + inv_i[2, 2] * lz
+    wm = math.sqrt(ux * ux + uy * uy + uz * uz)
+    ux /= wm
+    uy /= wm
+    uz /= wm
+    iuu = 0.0
+    for r in range(3):
+        u_r = ux if r == 0 else (uy if r == 1 else uz)
+        iuu += u_r * (inv_i[r, 0] * ux + inv_i[r, 1] * uy + inv_i[r, 2] * uz)
+    m_max = wm / (dt * iuu)
+    if m > m_max:
+        m = m_max
+    return tx - m * ux, ty - m * uy, tz - m * uz

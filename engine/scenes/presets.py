@@ -81,7 +81,8 @@ class StackingSettings:
     final_settle_cap: float = 2.0
     min_stage_time: float = 0.1  # s, a settle stage lasts at least this long
     # s, the final settle lasts at least this long (0: min_stage_time). The rms criterion is met
-    # 0.1-0.2 s after the lift while the heap still slumps (docs/stacking.md, 2026-12-22)
+    # 0.1-0.2 s after the lift; with the explicit type A steps the heap was still slumping then
+    # (docs/stacking.md, 2026-12-22)
     final_settle_min: float = 0.0
     # sleeping bodies (docs/engine.md): a nut calmer than sleep_speed for sleep_time is frozen
     # until something moving comes within reach; 0 (the default) turns it off. On the 500-nut
