@@ -317,7 +317,7 @@ def test_implicit_type_a_holds_a_sphere_where_the_explicit_steps_creep():
     # can hold the sphere while tan(theta) < mu_r. Stepped explicitly the moment flips with the
     # spin's direction every step and the sphere creeps down (measured 0.16 mm/s with `none`,
     # 0.05 with `step`, both halving with the time step: a numerical rate, about M dt / I);
-    # stepped implicitly it holds exactly. Above the limit all three roll with
+    # stepped implicitly it holds exactly. Above the limit it rolls with
     # a = 5/7 g (sin - mu_r cos).
     mu_r = 0.3  # limit angle atan(0.3) = 16.7 deg
     creep = {}
