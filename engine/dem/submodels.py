@@ -309,6 +309,22 @@ def rolling_limit_none(omega, m, t):
 
 
 @njit
+def _no_reversal_cap(m, w_u, u, inv_i, dt):
+    """The moment m limited so that within one step it can at most bring w_u, the angular
+    velocity along the unit vector u after the step without it, to zero (0 if w_u <= 0).
+    Shared by ``rolling_limit_step`` and ``rolling_limit_implicit``."""
+    ux, uy, uz = u
+    iuu = 0.0
+    for r in range(3):
+        u_r = ux if r == 0 else (uy if r == 1 else uz)
+        iuu += u_r * (inv_i[r, 0] * ux + inv_i[r, 1] * uy + inv_i[r, 2] * uz)
+    m_max = w_u / (dt * iuu) if w_u > 0.0 else 0.0
+    if m > m_max:
+        return m_max
+    return m
+
+
+@njit
 def rolling_limit_step(omega, inv_i, angmom, m, t, dt):
     """Type A moment M against the angular velocity direction, limited so that within one step
     it can at most bring the angular velocity along that direction to zero, never reverse it.
@@ -334,14 +350,10 @@ def rolling_limit_step(omega, inv_i, angmom, m, t, dt):
         ly = angmom[1] + dt * ty
         lz = angmom[2] + dt * tz
         w_u = 0.0
-        iuu = 0.0
         for r in range(3):
             u_r = ux if r == 0 else (uy if r == 1 else uz)
             w_u += u_r * (inv_i[r, 0] * lx + inv_i[r, 1] * ly + inv_i[r, 2] * lz)
-            iuu += u_r * (inv_i[r, 0] * ux + inv_i[r, 1] * uy + inv_i[r, 2] * uz)
-        m_max = w_u / (dt * iuu) if w_u > 0.0 else 0.0
-        if m > m_max:
-            m = m_max
+        m = _no_reversal_cap(m, w_u, (ux, uy, uz), inv_i, dt)
         tx -= m * ux
         ty -= m * uy
         tz -= m * uz
@@ -354,7 +366,7 @@ def rolling_limit_implicit(inv_i, angmom, m, t, dt):
     moment is any torque up to M, as static friction is any force up to mu_s F_n. If a moment
     of at most M can bring the body's angular momentum to zero this step (|L + dt T| <= M dt),
     it does, and the body stops; otherwise M acts against the angular velocity the body would
-    have without it, limited as in ``rolling_limit_step`` so that it never reverses it. An
+    have without it, limited (``_no_reversal_cap``) so that it never reverses it. An
     explicit step applies the full M along a direction that flips every step at rest, and the
     body creeps by about M dt / I (docs/engine.md). inv_i: the body's space inverse inertia
     (3,3); angmom: its angular momentum (3-tuple). Returns the total torque."""
@@ -372,11 +384,5 @@ def rolling_limit_implicit(inv_i, angmom, m, t, dt):
     ux /= wm
     uy /= wm
     uz /= wm
-    iuu = 0.0
-    for r in range(3):
-        u_r = ux if r == 0 else (uy if r == 1 else uz)
-        iuu += u_r * (inv_i[r, 0] * ux + inv_i[r, 1] * uy + inv_i[r, 2] * uz)
-    m_max = wm / (dt * iuu)
-    if m > m_max:
-        m = m_max
+    m = _no_reversal_cap(m, wm, (ux, uy, uz), inv_i, dt)
     return tx - m * ux, ty - m * uy, tz - m * uz
