@@ -206,3 +206,45 @@ def test_rotors_two_at_a_time_match_one_at_a_time_to_the_bit():
         free_rotation_pair(q2, la, inv_a, p2, lb, inv_b, dt)
         assert np.array_equal(q1, q2) and np.array_equal(p1, p2)
         assert abs(np.linalg.norm(q1) - 1.0) < 1e-15
+
+
+def test_a_body_held_from_turning_skips_the_rotor_and_keeps_its_matrices_to_the_bit():
+    """The integrator skips the five sub-rotations of a body whose angular momentum is exactly
+    zero (type A at rest), and the kinematics keeps R and the inverse inertia of a free body
+    whose quaternion has not changed (Bodies.rot_quat). Both only for speed: the rotor with
+    L = 0 gives what the normalisation alone gives, and the kept matrices are the ones a fresh
+    computation makes, bit for bit, in a pile where most nuts are held still."""
+    from engine.dem.integrate import _store_normalised, free_rotation
+    from engine.dem.simulation import random_quaternions
+    from engine.dem.templates import NUT_TEMPLATE
+
+    rng = np.random.default_rng(11)
+    inv_i = tuple(1.0 / rng.uniform(2e-7, 1e-6, 3))
+    for _ in range(500):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        for zero in (0.0, -0.0):
+            q1, q2 = q.copy(), q.copy()
+            free_rotation(q1, zero, 0.0, -zero, inv_i, 2.7e-5)
+            _store_normalised(q2, q2[0], q2[1], q2[2], q2[3])
+            assert np.array_equal(q1, q2)
+
+    pair = PairProperties(restitution=0.4, static_friction=0.5, rolling_friction=0.4)
+    sim = _sim(pair, (0.0, 0.0, -G), 0.2 * rayleigh_time_step(0.004, NUT.density,
+                                                               NUT.shear_modulus, 0.3))
+    sim.add_plane((0, 0, 0), (0, 0, 1), "steel")
+    quats = random_quaternions(rng, 10)
+    for k in range(10):
+        sim.add_body(NUT_TEMPLATE, "nut", (rng.uniform(-0.01, 0.01), rng.uniform(-0.01, 0.01),
+                                           0.015 + 0.02 * k), quaternion=quats[k])
+    sim.run(15000)  # 0.4 s: the nuts have landed and most are held from turning
+    free = sim.free()
+    held = np.all(sim.b_angmom[free] == 0.0, axis=1)
+    kept = np.all(sim.b_rot_quat[free] == sim.b_quat[free], axis=1)
+    assert held.sum() >= 5 and kept.sum() >= 5
+    rot, inv = sim.b_rot.copy(), sim.b_invI.copy()
+    sim.b_rot_quat[:] = np.nan  # forget: the next kinematics computes them all afresh
+    sim.refresh()
+    assert np.array_equal(rot[free], sim.b_rot[free])
+    assert np.array_equal(inv[free], sim.b_invI[free])
+    assert np.array_equal(sim.b_rot_quat[free], sim.b_quat[free])

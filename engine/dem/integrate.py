@@ -147,6 +147,13 @@ def integrate(bodies, nb, gravity, dt, model):
         b_angmom[b, 0] += dt * tx
         b_angmom[b, 1] += dt * ty
         b_angmom[b, 2] += dt * tz
+        if b_angmom[b, 0] == 0.0 and b_angmom[b, 1] == 0.0 and b_angmom[b, 2] == 0.0:
+            # held from turning (type A at rest leaves L exactly zero): every sub-rotation is
+            # by an angle of exactly 0 (cos 1, sin 0), so q only gets its normalisation, the
+            # same to the bit as the five sub-steps would give
+            q = bodies.quat[b]
+            _store_normalised(q, q[0], q[1], q[2], q[3])
+            continue
         # body-frame angular momentum R^T L
         R = bodies.rot[b]
         lx = R[0, 0] * b_angmom[b, 0] + R[1, 0] * b_angmom[b, 1] + R[2, 0] * b_angmom[b, 2]

@@ -91,21 +91,33 @@ def update_kinematics(bodies, spheres, nb):
         if st == BODY_INACTIVE or bodies.asleep[b] == ASLEEP:
             continue
         R = bodies.rot[b]
-        quat_to_matrix(bodies.quat[b], R)
-        # invI = R diag(1/I) R^T; a fixed body has no inverse inertia (it feels no torque).
-        # Three reciprocals, then products (18 divisions per body before: 33 -> 28 us a step
-        # for 500 nuts, 2026-12-21).
-        if st == BODY_FREE:
-            i0 = 1.0 / b_inertia[b, 0]
-            i1 = 1.0 / b_inertia[b, 1]
-            i2 = 1.0 / b_inertia[b, 2]
-        else:
-            i0 = i1 = i2 = 0.0
-        for r in range(3):  # symmetric: the lower triangle mirrors the upper one
-            for c in range(r, 3):
-                acc = R[r, 0] * R[c, 0] * i0 + R[r, 1] * R[c, 1] * i1 + R[r, 2] * R[c, 2] * i2
-                b_invI[b, r, c] = acc
-                b_invI[b, c, r] = acc
+        q = bodies.quat[b]
+        kept = bodies.rot_quat[b]
+        # a free body whose quaternion is the one R and invI were made from keeps them (most
+        # nuts of a heap at rest are held from turning: their L is exactly zero and the
+        # integrator leaves q as it was). NaN in rot_quat: never made, or not for a free body.
+        if not (st == BODY_FREE and q[0] == kept[0] and q[1] == kept[1] and q[2] == kept[2]
+                and q[3] == kept[3]):
+            quat_to_matrix(q, R)
+            # invI = R diag(1/I) R^T; a fixed body has no inverse inertia (it feels no torque).
+            # Three reciprocals, then products (18 divisions per body before: 33 -> 28 us a
+            # step for 500 nuts, 2026-12-21).
+            if st == BODY_FREE:
+                i0 = 1.0 / b_inertia[b, 0]
+                i1 = 1.0 / b_inertia[b, 1]
+                i2 = 1.0 / b_inertia[b, 2]
+                for k in range(4):
+                    kept[k] = q[k]
+            else:
+                i0 = i1 = i2 = 0.0
+                for k in range(4):
+                    kept[k] = math.nan
+            for r in range(3):  # symmetric: the lower triangle mirrors the upper one
+                for c in range(r, 3):
+                    acc = (R[r, 0] * R[c, 0] * i0 + R[r, 1] * R[c, 1] * i1
+                           + R[r, 2] * R[c, 2] * i2)
+                    b_invI[b, r, c] = acc
+                    b_invI[b, c, r] = acc
         if st == BODY_FREE:
             for r in range(3):
                 b_omega[b, r] = (

@@ -192,6 +192,7 @@ class Simulation:
         self.b_calm = grow(g(self, "b_calm", None), nb_cap)
         self.b_anchor = grow(g(self, "b_anchor", None), (nb_cap, 7))
         self.b_hidden = grow(g(self, "b_hidden", None), nb_cap, np.int64)
+        self.b_rot_quat = grow(g(self, "b_rot_quat", None), (nb_cap, 4), fill=np.nan)
         old_ns_cap = int(g(self, "s_radius").shape[0]) if hasattr(self, "s_radius") else 0
         if ns_cap != old_ns_cap:
             self.s_local = grow(g(self, "s_local", None), (ns_cap, 3))
@@ -306,6 +307,7 @@ class Simulation:
         self.b_pos[b] = position
         self.b_vel[b] = velocity
         self.b_quat[b] = q
+        self.b_rot_quat[b] = np.nan  # its rotation matrix and inverse inertia are not made yet
         self.b_mass[b] = mass
         self.b_invmass[b] = 0.0 if fixed else 1.0 / mass
         self.b_inertia[b] = inertia
@@ -528,7 +530,7 @@ class Simulation:
                         self.b_omega, self.b_invmass, self.b_inertia, self.b_bound, self.b_first,
                         self.b_count, self.b_rot, self.b_invI, self.b_force, self.b_torque,
                         self.b_roll, self.b_asleep, self.b_calm, self.b_anchor,
-                        self.b_hidden)
+                        self.b_hidden, self.b_rot_quat)
 
     def _spheres(self) -> S.Spheres:
         return S.Spheres(self.s_local, self.s_radius, self.s_type, self.s_body, self.s_pos,

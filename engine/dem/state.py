@@ -18,7 +18,9 @@ Bodies (rigid clumps; capacity NB)
     (NB,) s, how long the body has been calm (engine/dem/sleep.py); anchor (NB,7) the pose
     (position, quaternion) at which its calm spell began (the ``speed`` rule only); hidden
     (NB,) 1 for a body felt only through its tether (a kernel inside a shell,
-    engine/dem/cavity.py): left out of the pair list and the wall candidates.
+    engine/dem/cavity.py): left out of the pair list and the wall candidates; rot_quat (NB,4)
+    the quaternion rot and inv_inertia were last computed from (NaN: none), so a free body
+    whose quaternion has not changed since keeps them (engine/dem/kinematics.py).
 Spheres (elements; capacity NS)
     local (NS,3) centre in the body frame; radius; type (material index); body; pos (NS,3)
     space position (derived); pos_build (NS,3) position at the last list build; wall_hist,
@@ -58,7 +60,7 @@ Bodies = namedtuple(
     "Bodies",
     ["state", "pos", "vel", "quat", "angmom", "omega", "invmass", "inertia", "bound", "first",
      "count", "rot", "inv_inertia", "force", "torque", "roll", "asleep", "calm_time", "anchor",
-     "hidden"],
+     "hidden", "rot_quat"],
 )
 Spheres = namedtuple(
     "Spheres", ["local", "radius", "type", "body", "pos", "pos_build", "wall_hist", "wall_roll"]
