@@ -1,0 +1,94 @@
+"""Where the run-to-run scatter of the stacking angle comes from (a benchmark, not a test).
+
+Runs one setting (a Box-Behnken run of the study, default the centre) for several beds (seeds)
+and, for each bed, several lifts: the same run to the bit up to the start of the lift, then
+every free nut's velocity kicked by a random 1e-9 m/s (normal, per component; kick k = 0 is no
+kick). A pile is chaotic, so a kick far below anything physical gives another realisation of
+the lift from the same bed. Prints each bed's angles, the pooled within-bed sd (the lift's
+share of the scatter) and the sd over the beds' unkicked runs.
+
+    python benchmarks/bench_scatter.py --seeds 3000,9000 --kicks 5 --jobs 2
+
+The kick is applied by wrapping ``Simulation.set_wall_velocity``: the stacking scene's first
+call with an upward velocity starts the lift.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+KICK_MPS = 1e-9
+
+
+def _run(run: int, preset: str, seed: int, kick: int) -> dict:
+    from bench_fidelity import bbd_parameters
+
+    from engine.api import run_stacking_angle, warm_up
+    from engine.dem import simulation as sim_module
+
+    warm_up()
+    original = sim_module.Simulation.set_wall_velocity
+    done = [False]
+
+    def set_wall_velocity(self, wall, velocity):
+        if kick > 0 and not done[0] and velocity[2] > 0.0:
+            rng = np.random.default_rng(kick)
+            free = self.free()
+            self.b_vel[free] += rng.normal(scale=KICK_MPS, size=(free.size, 3))
+            done[0] = True
+        return original(self, wall, velocity)
+
+    sim_module.Simulation.set_wall_velocity = set_wall_velocity
+    t0 = time.perf_counter()
+    r = run_stacking_angle(bbd_parameters(run - 1), preset=preset, seed=seed)
+    return {"run": run, "preset": preset, "seed": seed, "kick": kick,
+            "kick_mps": KICK_MPS if kick else 0.0, "silhouette": r.silhouette.mean_deg,
+            "surface": r.surface.mean_deg, "height_ratio": r.height_ratio_angle_deg,
+            "engine_version": r.engine_version, "wall_s": time.perf_counter() - t0}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", type=int, default=3, help="Box-Behnken run (1-17; 3 = centre)")
+    ap.add_argument("--preset", default="paper")
+    ap.add_argument("--seeds", default="3000,9000", help="the beds, comma-separated")
+    ap.add_argument("--kicks", type=int, default=5, help="lifts per bed (the first unkicked)")
+    ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--out", help="append the rows as JSON lines to this file")
+    args = ap.parse_args(argv)
+    if not 1 <= args.run <= 17:
+        ap.error("--run must be 1-17")
+    seeds = [int(s) for s in args.seeds.split(",")]
+    tasks = [(args.run, args.preset, s, k) for s in seeds for k in range(args.kicks)]
+    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        rows = list(pool.map(_run, *zip(*tasks, strict=True)))
+    if args.out:
+        with open(args.out, "a") as fh:
+            for row in rows:
+                fh.write(json.dumps(row) + "\n")
+    within = []
+    for s in seeds:
+        v = np.array([r["silhouette"] for r in rows if r["seed"] == s])
+        sd = float(v.std(ddof=1)) if v.size > 1 else math.nan
+        within.append(sd)
+        print(f"bed {s}: " + " ".join(f"{x:6.2f}" for x in v) + f"   mean {v.mean():6.2f} sd {sd:4.2f}")
+    pooled = math.sqrt(float(np.nanmean(np.square(within))))
+    first = np.array([r["silhouette"] for r in rows if r["kick"] == 0])
+    print(f"silhouette: pooled within-bed sd (the lift alone) {pooled:.2f} deg over "
+          f"{len(rows)} runs; sd of the {first.size} beds' unkicked runs "
+          f"{float(first.std(ddof=1)) if first.size > 1 else math.nan:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
