@@ -60,6 +60,7 @@ def _task(label: str, params: dict, seed: int, preset: str, model: dict, overrid
         "label": label, "seed": seed, "parameters": params,
         "silhouette": r.silhouette.mean_deg, "surface": r.surface.mean_deg,
         "height_ratio": r.height_ratio_angle_deg, "n_in_pile": r.n_in_pile,
+        "n_spilled": r.n_spilled, "n_on_tube": r.n_on_tube, "pile_height_mm": r.pile_height_mm,
         "n_generated": r.n_generated, "wall_s": time.perf_counter() - t0,
         "cpu_s": time.process_time() - cpu0, "protocol": r.protocol,
         "stages": [(s.name, s.end_reason, s.sim_time_s, s.wall_s) for s in r.stages],

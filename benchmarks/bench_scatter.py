@@ -54,7 +54,9 @@ def _run(run: int, preset: str, seed: int, kick: int) -> dict:
     return {"run": run, "preset": preset, "seed": seed, "kick": kick,
             "kick_mps": KICK_MPS if kick else 0.0, "silhouette": r.silhouette.mean_deg,
             "surface": r.surface.mean_deg, "height_ratio": r.height_ratio_angle_deg,
-            "engine_version": r.engine_version, "wall_s": time.perf_counter() - t0}
+            "n_spilled": r.n_spilled, "n_on_tube": r.n_on_tube, "n_in_pile": r.n_in_pile,
+            "pile_height_mm": r.pile_height_mm, "engine_version": r.engine_version,
+            "wall_s": time.perf_counter() - t0}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -76,17 +78,23 @@ def main(argv: list[str] | None = None) -> int:
         with open(args.out, "a") as fh:
             for row in rows:
                 fh.write(json.dumps(row) + "\n")
-    within = []
     for s in seeds:
         v = np.array([r["silhouette"] for r in rows if r["seed"] == s])
-        sd = float(v.std(ddof=1)) if v.size > 1 else math.nan
-        within.append(sd)
-        print(f"bed {s}: " + " ".join(f"{x:6.2f}" for x in v) + f"   mean {v.mean():6.2f} sd {sd:4.2f}")
-    pooled = math.sqrt(float(np.nanmean(np.square(within))))
+        sd = f"{float(v.std(ddof=1)):4.2f}" if v.size > 1 else "n/a"
+        print(f"bed {s}: " + " ".join(f"{x:6.2f}" for x in v) + f"   mean {v.mean():6.2f} sd {sd}")
+    # pooled over the beds, each weighted by its degrees of freedom
+    df = len(rows) - len(seeds)
     first = np.array([r["silhouette"] for r in rows if r["kick"] == 0])
-    print(f"silhouette: pooled within-bed sd (the lift alone) {pooled:.2f} deg over "
-          f"{len(rows)} runs; sd of the {first.size} beds' unkicked runs "
-          f"{float(first.std(ddof=1)) if first.size > 1 else math.nan:.2f}")
+    between = f"{float(first.std(ddof=1)):.2f}" if first.size > 1 else "n/a"
+    if df > 0:
+        ss = sum(float(np.sum((v - v.mean()) ** 2)) for v in
+                 (np.array([r["silhouette"] for r in rows if r["seed"] == s]) for s in seeds))
+        print(f"silhouette: pooled within-bed sd (the lift alone) {math.sqrt(ss / df):.2f} deg "
+              f"({df} df, {len(rows)} runs); sd of the {first.size} beds' unkicked runs "
+              f"{between}")
+    else:
+        print(f"silhouette: one lift per bed, so no within-bed sd; sd of the {first.size} "
+              f"beds' runs {between}")
     return 0
 
 
