@@ -4,9 +4,10 @@
     python benchmarks/bench_engine.py --only peer --phases short
     python benchmarks/bench_engine.py --peer-log /tmp/peer/ms500.log   # LIGGGHTS figures too
 
-Prints, per scenario: numba compile (or cache load) time, wall seconds per simulated second,
-sphere-steps per second, wall time per stage and in total, and peak memory (ru_maxrss of the
-process that ran it: each scenario runs in its own child process, so the figures do not mix).
+Prints, per scenario: the warm-up time (numba compile or cache load, and the measurement's
+imports), wall seconds per simulated second, sphere-steps per second, wall time per stage and
+in total, and peak memory (ru_maxrss of the process that ran it: each scenario runs in its own
+child process, so the figures do not mix).
 
 ``peer`` rebuilds ``shared/peers/liggghts/repose_ms.in`` with ``Simulation`` + ``Factory``:
 steel plane z = 0, steel tube r = 40 mm h = 150 mm, 500 seven-sphere nut clumps inserted at
@@ -17,8 +18,9 @@ domain (|x|, |y| > 0.5 m, z outside [-0.01, 0.6] m) are removed, as LIGGGHTS los
 The deck's headline figure is sphere-steps per second over the phases after insertion; that is
 the figure compared.
 
-Timings are of the whole run with numba's cache warmed first (a two-body scene), so the compile
-time is reported separately and never counted; ``--cold`` points numba at an empty cache so the
+Timings are of the whole run with numba's cache warmed first (a two-body scene, and the
+measurement's scipy modules loaded, as a worker does when it starts), so that time is reported
+separately and never counted; ``--cold`` points numba at an empty cache so the
 compile time is the real one. A benchmark prints figures; it never asserts a time limit.
 """
 
@@ -273,7 +275,7 @@ def run_child(name: str, args: argparse.Namespace) -> dict:
 def report(rec: dict) -> None:
     print(f"\n== {rec['scenario']} ==")
     if "compile_s" in rec:
-        print(f"  numba compile / cache load (not timed) {rec['compile_s']:8.2f} s")
+        print(f"  warm-up, kernels + imports (not timed) {rec['compile_s']:7.2f} s")
     print(f"  simulated {rec['sim_time_s']:.3f} s in {rec['total_wall_s']:.2f} s wall"
           f" -> {rec['wall_per_sim_s']:.2f} wall-s per simulated s")
     if "sphere_steps_per_s" in rec:

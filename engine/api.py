@@ -170,9 +170,13 @@ def run_replicates(
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's disk cache) every kernel, so a first job is not slow."""
+    """Compile (or load from numba's disk cache) every kernel and load the measurement's
+    libraries (scipy's graph, tree and statistics modules: about 0.7 s the first time in a
+    process), so a first job is not slow."""
     import numpy as np
+    from scipy.stats import theilslopes  # noqa: F401  (the silhouette's flank fit)
 
+    import engine.measure.repose  # noqa: F401
     from engine.dem.factory import CylinderRegion, Factory
     from engine.dem.materials import Material, PairProperties
     from engine.dem.simulation import Simulation
