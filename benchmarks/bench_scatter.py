@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 KICK_MPS = 1e-9
 
 
-def _run(run: int, preset: str, seed: int, kick: int) -> dict:
+def _run(run: int, preset: str, seed: int, kick: int, model: dict) -> dict:
     from bench_fidelity import bbd_parameters
 
     from engine.api import run_stacking_angle, warm_up
@@ -50,8 +50,9 @@ def _run(run: int, preset: str, seed: int, kick: int) -> dict:
 
     sim_module.Simulation.set_wall_velocity = set_wall_velocity
     t0 = time.perf_counter()
-    r = run_stacking_angle(bbd_parameters(run - 1), preset=preset, seed=seed)
-    return {"run": run, "preset": preset, "seed": seed, "kick": kick,
+    r = run_stacking_angle(bbd_parameters(run - 1), preset=preset, seed=seed,
+                           model=model or None)
+    return {"run": run, "preset": preset, "seed": seed, "kick": kick, "model": r.model_spec,
             "kick_mps": KICK_MPS if kick else 0.0, "silhouette": r.silhouette.mean_deg,
             "surface": r.surface.mean_deg, "height_ratio": r.height_ratio_angle_deg,
             "n_spilled": r.n_spilled, "n_on_tube": r.n_on_tube, "n_in_pile": r.n_in_pile,
@@ -66,12 +67,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default="3000,9000", help="the beds, comma-separated")
     ap.add_argument("--kicks", type=int, default=5, help="lifts per bed (the first unkicked)")
     ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--model", action="append", default=[], metavar="SLOT=VARIANT",
+                    help="a contact sub-model variant (docs/engine.md), repeatable")
     ap.add_argument("--out", help="append the rows as JSON lines to this file")
     args = ap.parse_args(argv)
     if not 1 <= args.run <= 17:
         ap.error("--run must be 1-17")
     seeds = [int(s) for s in args.seeds.split(",")]
-    tasks = [(args.run, args.preset, s, k) for s in seeds for k in range(args.kicks)]
+    model = dict(kv.split("=", 1) for kv in args.model)
+    tasks = [(args.run, args.preset, s, k, model) for s in seeds for k in range(args.kicks)]
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         rows = list(pool.map(_run, *zip(*tasks, strict=True)))
     if args.out:
