@@ -180,3 +180,55 @@ def test_a_switch_is_verified_on_whatever_fraction_the_fit_took(monkeypatch):
     (lever,) = report["which"]["candidates"]
     assert lever["magnitude"] == pytest.approx(0.4, abs=0.02)
     assert lever["verified"]["simulated"]["stacking.angle[preset=quick]"] == 30.0
+
+
+def test_an_effect_seen_by_one_held_out_observable_alone_is_verified_by_its_evidence(
+        monkeypatch):
+    """Leave-one-out is blind to an effect whose signature lies in one held-out observable
+    alone (here the angle; the second held-out drop sees no effect): with it left out nothing
+    fits the magnitude, so all three stand-in effects tie and the two verified by
+    leave-one-out are the first two listed. The third is the one that
+    explains the angle (40 -> 36 deg); it has the best evidence and must be simulated too.
+    The simulator is a stand-in with known answers (drops return 0.8 of the restitution)."""
+    import engine.gap.diagnose as dg
+
+    shift = {"wrong_a": +2.0, "wrong_b": +1.0, "right_c": -4.0}
+
+    def fake_evaluate(model, observations, settings, seed, only=None):
+        e = model.resolved_parameters()["nut-steel.restitution"]
+        a = model.size_sd  # the stand-in effects set it to their magnitude
+        out = {}
+        for o in observations:
+            if only is not None and o.observable not in only:
+                continue
+            if o.observable == "stacking.angle":
+                out[o.key] = (40.0 + shift.get(model.template_name, 0.0) * a, 0.1)
+            else:
+                out[o.key] = (0.8 * e, 0.003)
+        return out
+
+    monkeypatch.setattr(dg, "evaluate", fake_evaluate)
+    for name in shift:
+        register_effect(Effect(name, "stand-in", "-", 1.0, (0.0, 2.0),
+                               lambda m, a, name=name: m.updated(template_name=name,
+                                                                 size_sd=a)),
+                        replace=True)
+    try:
+        e = STUDY_MEASURED["nut-steel.restitution"]
+        obs = [Observation("drop.restitution", {"plate": "steel"}, 0.8 * e, 0.022, 20),
+               Observation("drop.restitution", {"plate": "steel", "height_m": 0.05}, 0.8 * e,
+                           0.022, 20, role="held_out"),
+               Observation("stacking.angle", {"preset": "quick"}, 36.0, 0.535, 20)]
+        report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)),
+                             DiagnosisSettings(effects=list(shift), mc_draws=20, n_verify=1))
+    finally:
+        for name in shift:
+            EFFECTS.pop(name)
+    cands = {c["effect"]: c for c in report["which"]["candidates"]}
+    assert all(c["identifiable"] for c in cands.values())
+    assert len({round(c["loo_rms"], 9) for c in cands.values()}) == 1
+    assert max(cands, key=lambda n: cands[n]["evidence_bic"]) == "right_c"
+    assert cands["right_c"]["magnitude"] == pytest.approx(1.0, abs=0.05)
+    assert "verified" in cands["right_c"]
+    assert cands["right_c"]["verified"]["simulated"]["stacking.angle[preset=quick]"] == \
+        pytest.approx(36.0, abs=0.2)

@@ -177,9 +177,13 @@ def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",
             "identifiable": [c["effect"] for c in report["which"]["candidates"]
                              if c["identifiable"]],
             # what each effect could show here: its fitted magnitude, the leave-one-out
-            # held-out error, and the smallest magnitude each held-out observable detects
-            "candidates": [{k: c.get(k) for k in ("effect", "identifiable", "magnitude",
-                                                  "loo_rms", "smallest_detectable")}
+            # held-out error, its evidence, the smallest magnitude each held-out observable
+            # detects, and (when it was simulated) its verified held-out error
+            "candidates": [{**{k: c.get(k) for k in ("effect", "identifiable", "magnitude",
+                                                     "loo_rms", "evidence_bic",
+                                                     "smallest_detectable")},
+                            "verified_held_out_rms": (c["verified"]["held_out_rms"]
+                                                      if "verified" in c else None)}
                            for c in report["which"]["candidates"]],
         })
         if progress is not None:

@@ -117,6 +117,8 @@ PARAMETER_OF: dict[str, str] = {
     "roll.tan_tilt[laid=thickness,plate=nut]": "nut-nut.rolling_friction",
 }
 FD_STEP = {"restitution": 0.04, "static_friction": 0.05, "rolling_friction": 0.05}
+# identifiable candidates verified by their evidence besides the leading ones by leave-one-out
+N_EVIDENCE = 2
 
 
 def default_split(observations: Sequence[Observation]) -> tuple[list[str], list[str]]:
@@ -280,7 +282,8 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         if e not in EFFECTS:
             raise ParameterError("effects", f"unknown effect {e!r}; known: "
                                  + ", ".join(EFFECTS))
-    n_steps = 3 + len(params) + len(effect_names) + settings.n_verify * (1 + 2 * settings.n_refine)
+    n_steps = 3 + len(params) + len(effect_names) + \
+        (settings.n_verify + 1 + N_EVIDENCE) * (1 + 2 * settings.n_refine)
     done = [0]
 
     def tick(what: str) -> None:
@@ -427,6 +430,13 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     pool = [c for c in candidates if c["identifiable"]][: settings.n_verify]
     pool += sorted([c for c in candidates if c["reaches_held_out"] and c not in pool],
                    key=lambda c: c["loo_rms"])[: max(0, settings.n_verify + 1 - len(pool))]
+    # leave-one-out cannot see an effect whose signature lies in one held-out observable
+    # alone (with it left out, nothing fits the magnitude), so the N_EVIDENCE identifiable
+    # candidates with the best evidence (the magnitude fitted on all the held-out
+    # observations, penalised for it) are verified too, where leave-one-out left them out
+    by_evidence = sorted([c for c in candidates if c["identifiable"]],
+                         key=lambda c: -c["evidence_bic"])
+    pool += [c for c in by_evidence[:N_EVIDENCE] if c not in pool]
     for cand in pool:
         eff = EFFECTS[cand["effect"]]
         a = cand["magnitude"]
