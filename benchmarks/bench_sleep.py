@@ -47,6 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--preset", default="paper")
     ap.add_argument("--seeds", type=int, default=8)
+    ap.add_argument("--first", type=int, default=1, help="first seed (seeds first..first+N-1)")
     ap.add_argument("--speed", type=float, default=0.002, help="sleep_speed, m/s")
     ap.add_argument("--time", type=float, default=0.05, help="sleep_time, s")
     ap.add_argument("--rule", default="speed", help="sleep_rule: exact or speed")
@@ -54,14 +55,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", metavar="FILE")
     args = ap.parse_args(argv)
     sleep = {"sleep_speed": args.speed, "sleep_time": args.time, "sleep_rule": args.rule}
-    jobs = [(args.preset, s, o) for s in range(1, args.seeds + 1) for o in ({}, sleep)]
+    seeds = range(args.first, args.first + args.seeds)
+    jobs = [(args.preset, s, o) for s in seeds for o in ({}, sleep)]
     with ProcessPoolExecutor(args.jobs) as ex:
         rows = list(ex.map(_run, jobs))
     if args.out:
         Path(args.out).write_text("".join(json.dumps(r) + "\n" for r in rows))
     off = [r for r in rows if not r["overrides"]]
     on = [r for r in rows if r["overrides"]]
-    print(f"{args.preset}, Box-Behnken centre, sleep {sleep}, seeds 1-{args.seeds}")
+    print(f"{args.preset}, Box-Behnken centre, sleep {sleep}, seeds {seeds[0]}-{seeds[-1]}")
     print("seed  silhouette off / on   surface off / on   CPU s off / on")
     for a, b in zip(off, on, strict=True):
         print(f"{a['seed']:4d}  {a['silhouette']:7.2f} / {b['silhouette']:6.2f}   "

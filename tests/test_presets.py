@@ -30,6 +30,12 @@ def test_presets_are_the_three_tests():
     assert quick.fill_protocol == "overflow" and 135 < quick.n_particles < paper.n_particles
     assert quick.lift_speed == 0.1  # docs/stacking.md: tracks paper's angle at 2/3 of the cost
     assert "overflow kept" in protocol_of(paper) and "flush" in protocol_of(lab)
+    # paper puts calm nuts to sleep (the speed rule, 2 mm/s for 0.05 s: docs/stacking.md), and
+    # says so; the others do not sleep
+    assert (paper.sleep_speed, paper.sleep_time, paper.sleep_rule) == (0.002, 0.05, "speed")
+    assert "calmer than 2 mm/s for 0.05 s sleep (speed rule)" in protocol_of(paper)
+    assert lab.sleep_speed == quick.sleep_speed == 0.0
+    assert "sleep" not in protocol_of(lab) + protocol_of(quick)
 
 
 @pytest.mark.parametrize("override, field, words", [

@@ -85,9 +85,9 @@ class StackingSettings:
     # (docs/stacking.md, 2026-12-22)
     final_settle_min: float = 0.0
     # sleeping bodies (docs/engine.md): a nut calmer than sleep_speed for sleep_time is frozen
-    # until something moving comes within reach; 0 (the default) turns it off. On the 500-nut
-    # test the exact rule let at most 12 nuts sleep; the speed rule let 240-292 sleep, saved
-    # 8.6 % of CPU and raised the angle by 2.0 +- 0.7 deg (docs/stacking.md)
+    # until something moving comes within reach; 0 turns it off (the default; `paper` sets the
+    # speed rule at 2 mm/s: over 24 paired seeds the angle is unchanged, +0.20 +- 0.60 deg, and
+    # a run 14 % cheaper; the exact rule lets at most 8-12 nuts sleep: docs/stacking.md)
     sleep_speed: float = 0.0  # m/s
     sleep_time: float = 0.05  # s
     sleep_rule: str = "exact"  # or "speed" (thresholds, not exact)
@@ -237,8 +237,13 @@ SETTING_CHOICES: dict[str, tuple[str, ...]] = {
 }
 
 
+#: `paper` puts calm nuts to sleep by the `speed` rule (2 mm/s for 0.05 s): with the heap held
+#: at rest by the implicit type A step, 24 paired seeds at the Box-Behnken centre read the same
+#: angle with and without it (docs/stacking.md, "Sleeping bodies"), and the lift runs 15 % faster.
+PAPER_SLEEP: dict[str, object] = {"sleep_speed": 0.002, "sleep_time": 0.05, "sleep_rule": "speed"}
+
 PRESETS: dict[str, dict[str, object]] = {
-    "paper": {},
+    "paper": dict(PAPER_SLEEP),
     "lab": {"fill_protocol": "flush", "n_particles": 0},
     "quick": {"n_particles": 300, "lift_speed": 0.1},
 }
@@ -293,5 +298,7 @@ def protocol_of(settings: StackingSettings) -> str:
         fill = "filled flush to the rim"
     settle = (f"; measured after at least {s.final_settle_min:g} s of final settling"
               if s.final_settle_min > s.min_stage_time else "")
+    sleep = (f"; nuts calmer than {s.sleep_speed * 1e3:g} mm/s for {s.sleep_time:g} s sleep "
+             f"({s.sleep_rule} rule)" if s.sleep_speed > 0 else "")
     return (f"{s.fill_protocol}: {s.cylinder_diameter_mm:g} x {s.cylinder_height_mm:g} mm tube, "
-            f"{fill}; lifted at {s.lift_speed:g} m/s{settle}; angle by {s.angle_method}")
+            f"{fill}; lifted at {s.lift_speed:g} m/s{settle}{sleep}; angle by {s.angle_method}")
