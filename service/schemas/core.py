@@ -143,12 +143,13 @@ class StackingOverrides(_In):
         "cohesion_nut_steel", description="J/m3, simplified JKR energy density; read only "
                                           "with the contact model's cohesion = sjkr")
     sleep_speed: float | None = _ranged("sleep_speed",
-                                        description="m/s; 0: no sleeping bodies "
-                                                    "(docs/stacking.md)")
+                                        description="m/s; 0: no sleeping bodies (the "
+                                                    "default; paper: 0.002 with the speed "
+                                                    "rule; docs/stacking.md)")
     sleep_time: float | None = _ranged("sleep_time")
     sleep_rule: SleepRule | None = Field(
         None, description="what wakes a sleeping nut: exact (the default) or speed "
-                          "(thresholds, not exact; docs/stacking.md)")
+                          "(thresholds, not exact; paper's; docs/stacking.md)")
     n_sectors: _ranged_int("n_sectors") | None = Field(None)  # type: ignore[valid-type]
     n_views: _ranged_int("n_views") | None = Field(None)  # type: ignore[valid-type]
 
