@@ -86,8 +86,7 @@ class StackingSettings:
     final_settle_min: float = 0.0
     # sleeping bodies (docs/engine.md): a nut calmer than sleep_speed for sleep_time is frozen
     # until something moving comes within reach; 0 turns it off (the default; `paper` sets the
-    # speed rule at 2 mm/s: over 24 paired seeds the angle is unchanged, +0.20 +- 0.60 deg, and
-    # a run 13 % cheaper; the exact rule lets at most 8-27 nuts sleep: docs/stacking.md)
+    # speed rule: PAPER_SLEEP below, and the evidence for it in docs/stacking.md)
     sleep_speed: float = 0.0  # m/s
     sleep_time: float = 0.05  # s
     sleep_rule: str = "exact"  # or "speed" (thresholds, not exact)
