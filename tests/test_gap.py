@@ -219,8 +219,10 @@ def test_an_effect_seen_by_one_held_out_observable_alone_is_verified_by_its_evid
                Observation("drop.restitution", {"plate": "steel", "height_m": 0.05}, 0.8 * e,
                            0.022, 20, role="held_out"),
                Observation("stacking.angle", {"preset": "quick"}, 36.0, 0.535, 20)]
+        seen: list[tuple[str, float]] = []
         report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)),
-                             DiagnosisSettings(effects=list(shift), mc_draws=20, n_verify=1))
+                             DiagnosisSettings(effects=list(shift), mc_draws=20, n_verify=1),
+                             progress=lambda what, f: seen.append((what, f)))
     finally:
         for name in shift:
             EFFECTS.pop(name)
@@ -232,3 +234,8 @@ def test_an_effect_seen_by_one_held_out_observable_alone_is_verified_by_its_evid
     assert "verified" in cands["right_c"]
     assert cands["right_c"]["verified"]["simulated"]["stacking.angle[preset=quick]"] == \
         pytest.approx(36.0, abs=0.2)
+    # the progress count is exact: it rises at every step and reaches 1 at the report only
+    # (it used to budget for evidence candidates already verified, and so ended below 1)
+    fractions = [f for _, f in seen]
+    assert all(b > a for a, b in zip(fractions[:-1], fractions[1:], strict=True))
+    assert seen[-1] == ("report", 1.0) and max(fractions[:-1]) < 1.0

@@ -282,14 +282,18 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         if e not in EFFECTS:
             raise ParameterError("effects", f"unknown effect {e!r}; known: "
                                  + ", ".join(EFFECTS))
-    n_steps = 3 + len(params) + len(effect_names) + \
-        (settings.n_verify + 1 + N_EVIDENCE) * (1 + 2 * settings.n_refine)
+    # steps: the model as given, one per parameter, the re-calibrated baseline, one per
+    # effect, the report; then, once the pool of candidates to verify is known, one per
+    # candidate and two per refinement step allowed it (budgeted here at the pool's largest
+    # size, made exact when the pool is drawn and when a refinement stops early)
+    n_steps = [3 + len(params) + len(effect_names)
+               + (settings.n_verify + 1 + N_EVIDENCE) * (1 + 2 * settings.n_refine)]
     done = [0]
 
     def tick(what: str) -> None:
         done[0] += 1
         if progress is not None:
-            progress(what, min(done[0] / n_steps, 1.0))
+            progress(what, min(done[0] / n_steps[0], 1.0))
 
     seed = settings.seed
     y = np.array([by_key[k].mean for k in keys])
@@ -437,6 +441,11 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     by_evidence = sorted([c for c in candidates if c["identifiable"]],
                          key=lambda c: -c["evidence_bic"])
     pool += [c for c in by_evidence[:N_EVIDENCE] if c not in pool]
+
+    def refine_budget(c: dict) -> int:
+        return 0 if not params or EFFECTS[c["effect"]].categorical else settings.n_refine
+
+    n_steps[0] = done[0] + 1 + sum(1 + 2 * refine_budget(c) for c in pool)
     for cand in pool:
         eff = EFFECTS[cand["effect"]]
         a = cand["magnitude"]
@@ -462,7 +471,8 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     # residuals are not yet consistent with noise
     for cand in verified if params else []:
         eff = EFFECTS[cand["effect"]]
-        for _ in range(settings.n_refine if not eff.categorical else 0):
+        ticks_before = done[0]
+        for _ in range(refine_budget(cand)):
             a = cand["magnitude"]
             # only a model that fails its held-out observations is refined: one that already
             # fits them to within noise (chi-square p > 0.05) would only be fitted to noise
@@ -512,6 +522,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                 if cal_ok and rms(zv2[ih]) < cand["verified"]["held_out_rms"]:
                     accepted = True
                     break
+            tick(f"refinement step with {eff.name}")
             if not accepted:
                 break
             cand.setdefault("refined_from", []).append(a)
@@ -520,6 +531,8 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
             cand["parameters"] = theta2
             cand["verified"] = verified_record(zv2, sv2, np.array(refit["predicted_vector"]),
                                                theta2)
+        # the refinement steps this candidate did not take leave the count
+        n_steps[0] -= 2 * refine_budget(cand) - (done[0] - ticks_before)
 
     base_rms = rms(z0[ih])
     n_h = int(ih.size)
@@ -569,6 +582,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                      "effects": effect_names, "ridge": settings.ridge},
         "wall_s": time.perf_counter() - t_start,
     }
+    tick("report")
     return report
 
 
