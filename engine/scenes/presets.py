@@ -239,6 +239,7 @@ SETTING_CHOICES: dict[str, tuple[str, ...]] = {
 #: `paper` puts calm nuts to sleep by the `speed` rule (2 mm/s for 0.05 s): with the heap held
 #: at rest by the implicit type A step, 24 paired seeds at the Box-Behnken centre read the same
 #: angle with and without it (docs/stacking.md, "Sleeping bodies"), and the lift runs 15 % faster.
+#: `quick` stays awake: there the same rule moved the angle by -1.26 +- 0.69 deg for 7.5 % of CPU.
 PAPER_SLEEP: dict[str, object] = {"sleep_speed": 0.002, "sleep_time": 0.05, "sleep_rule": "speed"}
 
 PRESETS: dict[str, dict[str, object]] = {
