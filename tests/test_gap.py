@@ -86,8 +86,15 @@ def test_tiny_blind_benchmark_finds_the_flattening_and_blames_nothing_without_it
     # diagnosis gets the noisy observations (study sds, n = 20) and the nominal model only
     settings = DiagnosisSettings(calibrate=CALIBRATE["tiny"], mc_draws=100,
                                  replicates={"drop.restitution": 6, "roll.tan_tilt": 1})
+    saved: list[dict] = []
+    seen: list[float] = []
     result = run_benchmark(n_cases=2, seed=3, suite="tiny", effects=["flattened"],
-                           settings=settings)
+                           settings=settings, progress=lambda what, f: seen.append(f),
+                           checkpoint=lambda r: saved.append(r))
+    # each finished case is handed out at once (a stopped run keeps it), and the progress
+    # follows the diagnoses' own steps, rising to 1 at the end
+    assert [r["cases_done"] for r in saved] == [1, 2] and saved[-1]["cases"] == result["cases"]
+    assert len(seen) > 2 * 2 and seen == sorted(seen) and seen[-1] == 1.0
     cases = {r["effect"]: r for r in result["cases"]}
     assert set(cases) == {"none", "flattened"}
     assert cases["none"]["named"] == "none"

@@ -68,6 +68,24 @@ def test_gap_diagnose_needs_a_request_or_study(capsys, tmp_path):
     assert "--stacking-seeds in [1, 50]" in capsys.readouterr().err
 
 
+def test_gap_benchmark_keeps_each_case_on_disk_as_it_finishes(tmp_path, monkeypatch):
+    """A blind case takes minutes: `demcal gap benchmark --out F` writes F after every case,
+    so a run stopped in its second case keeps its first. The benchmark is a stand-in that
+    finishes one case and then fails."""
+    import engine.gap.benchmark as bm
+
+    def one_case_then_stop(n_cases, seed, suite, checkpoint=None, **kw):  # type: ignore[no-untyped-def]
+        checkpoint({"kind": "gap_benchmark", "cases_done": 1, "cases": [{"case": 0}]})
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(bm, "run_benchmark", one_case_then_stop)
+    out = tmp_path / "bench.json"
+    assert main(["gap", "benchmark", "--cases", "2", "--suite", "tiny", "--out", str(out),
+                 "--quiet"]) == 130  # interrupted
+    assert json.loads(out.read_text())["cases"] == [{"case": 0}]
+    assert not (tmp_path / "bench.json.part").exists()
+
+
 def test_rest_refuses_stacking_observables(api):
     body = {"observations": [{"observable": "stacking.angle", "conditions": {},
                               "mean": 39.59, "sd": 0.535, "n": 20}]}

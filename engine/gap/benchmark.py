@@ -137,9 +137,14 @@ def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",
                   effects: Sequence[str] | None = None, scatter: float = 0.08,
                   settings: DiagnosisSettings | None = None,
                   progress: Callable[[str, float], None] | None = None,
-                  jobs: int = 1) -> dict:
+                  jobs: int = 1,
+                  checkpoint: Callable[[dict], None] | None = None) -> dict:
     """Run ``n_cases`` blind cases; the effects (plus "none") are dealt in a seeded random
-    order so that the first len(effects) + 1 cases cover each once."""
+    order so that the first len(effects) + 1 cases cover each once.
+
+    ``progress(what, fraction)`` follows every step of every case's diagnosis;
+    ``checkpoint(result)`` gets the result of the cases done so far after each case (a case
+    takes minutes, so a stopped run keeps what it finished)."""
     if suite not in SUITES:
         raise ValueError(f"unknown suite {suite!r}; known: {', '.join(SUITES)}")
     rng = np.random.default_rng(seeded(seed, "benchmark"))
@@ -159,8 +164,10 @@ def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",
         observations = synthesise(case, suite, settings)
         # the diagnosis gets the observations and the nominal model, nothing of the case
         case_settings = DiagnosisSettings(**{**settings.__dict__, "seed": seeded(seed, "d", i)})
+        step = None if progress is None else (
+            lambda what, f, i=i: progress(f"case {i}: {what}", (i + f) / n_cases))
         report = diagnose(observations, BenchModel(parameters=dict(STUDY_MEASURED)),
-                          case_settings)
+                          case_settings, progress=step)
         named = report["which"]["best"]
         truth = case.effect
         correct = named == truth
@@ -188,9 +195,15 @@ def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",
         })
         if progress is not None:
             progress(f"case {i}: {truth or 'none'} -> {named or 'none'}", (i + 1) / n_cases)
-    n_correct = sum(r["correct"] for r in rows)
+        if checkpoint is not None:
+            checkpoint(_result(suite, seed, n_cases, rows, t0))
+    return _result(suite, seed, n_cases, rows, t0)
+
+
+def _result(suite: str, seed: int, n_cases: int, rows: list[dict], t0: float) -> dict:
     return {"kind": "gap_benchmark", "suite": suite, "seed": seed, "n_cases": n_cases,
-            "top1_correct": n_correct, "cases": rows, "wall_s": time.perf_counter() - t0}
+            "cases_done": len(rows), "top1_correct": sum(r["correct"] for r in rows),
+            "cases": list(rows), "wall_s": time.perf_counter() - t0}
 
 
 def table_markdown(result: dict) -> str:

@@ -195,9 +195,15 @@ def _benchmark(args: argparse.Namespace) -> int:
 
         settings = suite_settings(args.suite, args.jobs)
         settings.replicates = {**settings.replicates, "stacking.angle": args.stacking_seeds}
+    def save(result: dict) -> None:  # after every case, so a stopped run keeps its cases
+        if args.out:
+            part = Path(args.out).with_name(Path(args.out).name + ".part")
+            part.write_text(json.dumps(result, indent=1, default=float))
+            part.replace(args.out)
+
     result = run_benchmark(args.cases, args.seed, args.suite, effects=effects,
-                           settings=settings, progress=_progress(args.quiet), jobs=args.jobs)
-    if args.out:
-        Path(args.out).write_text(json.dumps(result, indent=1, default=float))
+                           settings=settings, progress=_progress(args.quiet), jobs=args.jobs,
+                           checkpoint=save)
+    save(result)
     print(table_markdown(result))
     return 0
