@@ -195,6 +195,7 @@ def _benchmark(args: argparse.Namespace) -> int:
 
         settings = suite_settings(args.suite, args.jobs)
         settings.replicates = {**settings.replicates, "stacking.angle": args.stacking_seeds}
+
     def save(result: dict) -> None:  # after every case, so a stopped run keeps its cases
         if args.out:
             part = Path(args.out).with_name(Path(args.out).name + ".part")
