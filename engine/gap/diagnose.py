@@ -136,9 +136,12 @@ def default_split(observations: Sequence[Observation]) -> tuple[list[str], list[
 class DiagnosisSettings:
     """Budget and choices of a diagnosis."""
 
+    # stacking seeds: an even count, because each seed is one task and two processes run the
+    # fourth while the third would run alone (on 2 CPUs an evaluation took 39.5-44.2 s with 3
+    # seeds and 39.7-42.8 s with 4; docs/gap.md section 4)
     replicates: Mapping[str, int] = field(default_factory=lambda: {
         "drop.restitution": 24, "slide.tan_tilt": 1, "roll.tan_tilt": 1, "bulk.density": 1,
-        "stacking.angle": 3})
+        "stacking.angle": 4})
     nut_plate_replicates: int = 4  # bumpy plates scatter: more replicates there
     # floor of the simulation's standard error per observable (deterministic tests return
     # identical replicates; the floor stands for what the replicates cannot show)

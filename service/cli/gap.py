@@ -54,7 +54,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--jobs", type=int, default=_default_jobs(), help="processes each "
                    "evaluation's simulations run in (default: the CPUs, at most 8)")
     p.add_argument("--stacking-seeds", type=int, default=None, help="seeds per stacking "
-                   "evaluation (default 3; the synthetic lab data take twice as many)")
+                   "evaluation (default 4; the synthetic lab data take twice as many)")
     p.add_argument("--out", help="write the benchmark JSON here")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_benchmark)
