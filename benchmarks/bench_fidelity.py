@@ -214,6 +214,9 @@ def main() -> None:
                     help="measure the stored piles again instead of using stored angles")
     ap.add_argument("--report-only", action="store_true",
                     help="print the figures of the stored runs, run nothing")
+    ap.add_argument("--flank-window", default="0.15,0.85", metavar="LO,HI",
+                    help="silhouette window used by --remeasure, fractions of the distance to "
+                         "the toe (docs/stacking.md, 'What sets the slope')")
     ap.add_argument("--flank-from", default="axis", choices=("axis", "crest"),
                     help="silhouette flank reference used by --remeasure")
     args = ap.parse_args()
@@ -259,8 +262,10 @@ def main() -> None:
                   f"{row['surface']:.2f} atan(2H/D) {row['height_ratio']:.2f} "
                   f"({row['n_in_pile']} in pile, {row['wall_s']:.0f} s)", flush=True)
     if args.remeasure:
+        window = tuple(float(x) for x in args.flank_window.split(","))
         for row in rows:
-            new = remeasure(out / f"{row['label']}_s{row['seed']}", flank_from=args.flank_from)
+            new = remeasure(out / f"{row['label']}_s{row['seed']}", flank_from=args.flank_from,
+                            flank_window=window)
             if new:
                 row.update(new)
     report(rows, n_runs, args.optimum)
