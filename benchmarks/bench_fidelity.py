@@ -91,29 +91,23 @@ def summarise(rows: list[dict], label: str, method: str) -> tuple[float, float, 
     return float(vals.mean()), sd, int(vals.size)
 
 
-def _quadratic_matrix(coded: np.ndarray) -> np.ndarray:
-    a, b, c = coded.T
-    return np.column_stack([np.ones(len(a)), a, b, c, a * b, a * c, b * c, a**2, b**2, c**2])
-
-
 def noise_split(rows: list[dict], method: str, means: np.ndarray, edem: np.ndarray,
                 coded: np.ndarray) -> str:
     """How much of the RMSE and of the linear coefficients is replicate noise.
 
     The per-run sd pooled over the settings (s_p) makes each mean's error s_p^2 / n_i, so
     replicate noise alone gives an RMSE of sqrt(mean(s_p^2 / n_i)) against a noiseless
-    reference; EDEM's own runs scatter too (its five centre runs: sd 0.45). What is left of the
+    reference; EDEM's own runs scatter too (the sd of its five centre runs). What is left of the
     RMSE after both is the systematic part. The coded linear coefficients of the quadratic fit
     of the means get their standard errors the same way (EDEM's from its centre sd).
     """
-    n = np.array([summarise(rows, f"bbd{i + 1:02d}", method)[2] for i in range(len(edem))])
-    ss, dof = 0.0, 0
-    for i in range(len(edem)):
-        v = np.array([r[method] for r in rows if r["label"] == f"bbd{i + 1:02d}"
-                      and math.isfinite(r[method])])
-        if v.size > 1:
-            ss += float(np.sum((v - v.mean()) ** 2))
-            dof += v.size - 1
+    from engine.doe.terms import model_matrix, model_terms, term_name
+
+    values = [np.array([r[method] for r in rows if r["label"] == f"bbd{i + 1:02d}"
+                        and math.isfinite(r[method])]) for i in range(len(edem))]
+    n = np.array([v.size for v in values])
+    ss = sum(float(np.sum((v - v.mean()) ** 2)) for v in values if v.size > 1)
+    dof = int(np.sum(np.maximum(n - 1, 0)))
     if dof == 0 or np.any(n == 0):
         return ""
     s_p = math.sqrt(ss / dof)
@@ -122,15 +116,18 @@ def noise_split(rows: list[dict], method: str, means: np.ndarray, edem: np.ndarr
     rmse = float(np.sqrt(np.mean((means - edem) ** 2)))
     noise = float(np.sqrt(np.mean(s_p**2 / n)))
     systematic = math.sqrt(max(rmse**2 - noise**2 - s_edem**2, 0.0))
-    X = _quadratic_matrix(coded)
+    terms = model_terms("quadratic", 3)
+    X = model_matrix(coded, terms)
     H = np.linalg.solve(X.T @ X, X.T)  # coefficients = H @ y
+    column = {term_name(t): j for j, t in enumerate(terms)}
     b_demcal, b_edem = H @ means, H @ edem
     se_demcal = s_p * np.sqrt(np.sum(H**2 / n, axis=1))
     se_edem = s_edem * np.sqrt(np.sum(H**2, axis=1))
     lines = [f"{'':12s} replicate noise: pooled per-run sd {s_p:.2f} ({dof} df); it alone "
              f"gives RMSE {noise:.2f}, EDEM's centre sd {s_edem:.2f}; systematic part "
              f"{systematic:.2f}"]
-    for j, name in ((1, "A"), (2, "B"), (3, "C")):
+    for name in ("A", "B", "C"):
+        j = column[name]
         z = (b_demcal[j] - b_edem[j]) / math.hypot(se_demcal[j], se_edem[j])
         lines.append(f"{'':12s} {name}: demcal {b_demcal[j]:+.2f} +- {se_demcal[j]:.2f}, EDEM "
                      f"{b_edem[j]:+.2f} +- {se_edem[j]:.2f}, difference {z:+.1f} se")
