@@ -9,8 +9,7 @@ share of the scatter) and the sd over the beds' unkicked runs.
 
     python benchmarks/bench_scatter.py --seeds 3000,9000 --kicks 5 --jobs 2
 
-The kick is applied by wrapping ``Simulation.set_wall_velocity``: the stacking scene's first
-call with an upward velocity starts the lift.
+The kick is applied by the stacking scene's ``on_stage`` hook as the lift starts.
 """
 
 from __future__ import annotations
@@ -33,25 +32,20 @@ KICK_MPS = 1e-9
 def _run(run: int, preset: str, seed: int, kick: int, model: dict) -> dict:
     from bench_fidelity import bbd_parameters
 
-    from engine.api import run_stacking_angle, warm_up
-    from engine.dem import simulation as sim_module
+    from engine.api import warm_up
+    from engine.scenes.stacking import run_stacking
 
     warm_up()
-    original = sim_module.Simulation.set_wall_velocity
-    done = [False]
 
-    def set_wall_velocity(self, wall, velocity):
-        if kick > 0 and not done[0] and velocity[2] > 0.0:
+    def kick_the_bed(stage, sim):
+        if kick > 0 and stage == "lift":
             rng = np.random.default_rng(kick)
-            free = self.free()
-            self.b_vel[free] += rng.normal(scale=KICK_MPS, size=(free.size, 3))
-            done[0] = True
-        return original(self, wall, velocity)
+            free = sim.free()
+            sim.b_vel[free] += rng.normal(scale=KICK_MPS, size=(free.size, 3))
 
-    sim_module.Simulation.set_wall_velocity = set_wall_velocity
     t0 = time.perf_counter()
-    r = run_stacking_angle(bbd_parameters(run - 1), preset=preset, seed=seed,
-                           model=model or None)
+    r = run_stacking(bbd_parameters(run - 1), preset=preset, seed=seed, model=model or None,
+                     on_stage=kick_the_bed)
     return {"run": run, "preset": preset, "seed": seed, "kick": kick, "model": r.model_spec,
             "kick_mps": KICK_MPS if kick else 0.0, "silhouette": r.silhouette.mean_deg,
             "surface": r.surface.mean_deg, "height_ratio": r.height_ratio_angle_deg,

@@ -155,6 +155,26 @@ def test_kernel_rattling_keeps_the_nuts_mass_and_takes_energy_from_the_drop():
     assert np.mean(plain.values) - np.mean(rattled.values) > 3 * se
 
 
+def stand_in_evaluate(angle, angle_sd, drop_ratio=lambda o: 0.8):
+    """A stand-in for ``engine.gap.diagnose.evaluate`` with known answers: the stacking angle
+    reads ``angle(model)`` deg (sd ``angle_sd``), a drop ``drop_ratio(observation)`` of the
+    model's nut-steel restitution (sd 0.003)."""
+
+    def evaluate(model, observations, settings, seed, only=None):
+        e = model.resolved_parameters()["nut-steel.restitution"]
+        out = {}
+        for o in observations:
+            if only is not None and o.observable not in only:
+                continue
+            if o.observable == "stacking.angle":
+                out[o.key] = (angle(model), angle_sd)
+            else:
+                out[o.key] = (drop_ratio(o) * e, 0.003)
+        return out
+
+    return evaluate
+
+
 def test_a_switch_is_verified_on_whatever_fraction_the_fit_took(monkeypatch):
     """The held-out angle shows 0.4 of the lever's signature: the fit's fraction is 0.4, and
     the verification must still simulate the lever on (it used to round 0.4 to off, which
@@ -163,20 +183,9 @@ def test_a_switch_is_verified_on_whatever_fraction_the_fit_took(monkeypatch):
     30 with the element lever."""
     import engine.gap.diagnose as dg
 
-    def fake_evaluate(model, observations, settings, seed, only=None):
-        e = model.resolved_parameters()["nut-steel.restitution"]
-        lever = model.model.get("rolling_lever") == "element"
-        out = {}
-        for o in observations:
-            if only is not None and o.observable not in only:
-                continue
-            if o.observable == "stacking.angle":
-                out[o.key] = (30.0 if lever else 40.0, 0.5)
-            else:
-                out[o.key] = ((0.85 if "height_m" in o.conditions else 0.8) * e, 0.003)
-        return out
-
-    monkeypatch.setattr(dg, "evaluate", fake_evaluate)
+    monkeypatch.setattr(dg, "evaluate", stand_in_evaluate(
+        lambda m: 30.0 if m.model.get("rolling_lever") == "element" else 40.0, angle_sd=0.5,
+        drop_ratio=lambda o: 0.85 if "height_m" in o.conditions else 0.8))
     e = STUDY_MEASURED["nut-steel.restitution"]
     obs = [Observation("drop.restitution", {"plate": "steel"}, 0.8 * e, 0.022, 20),
            Observation("drop.restitution", {"plate": "steel", "height_m": 0.05}, 0.85 * e,
@@ -200,21 +209,9 @@ def test_an_effect_seen_by_one_held_out_observable_alone_is_verified_by_its_evid
     import engine.gap.diagnose as dg
 
     shift = {"wrong_a": +2.0, "wrong_b": +1.0, "right_c": -4.0}
-
-    def fake_evaluate(model, observations, settings, seed, only=None):
-        e = model.resolved_parameters()["nut-steel.restitution"]
-        a = model.size_sd  # the stand-in effects set it to their magnitude
-        out = {}
-        for o in observations:
-            if only is not None and o.observable not in only:
-                continue
-            if o.observable == "stacking.angle":
-                out[o.key] = (40.0 + shift.get(model.template_name, 0.0) * a, 0.1)
-            else:
-                out[o.key] = (0.8 * e, 0.003)
-        return out
-
-    monkeypatch.setattr(dg, "evaluate", fake_evaluate)
+    # the stand-in effects set size_sd to their magnitude
+    monkeypatch.setattr(dg, "evaluate", stand_in_evaluate(
+        lambda m: 40.0 + shift.get(m.template_name, 0.0) * m.size_sd, angle_sd=0.1))
     for name in shift:
         register_effect(Effect(name, "stand-in", "-", 1.0, (0.0, 2.0),
                                lambda m, a, name=name: m.updated(template_name=name,

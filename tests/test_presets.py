@@ -218,3 +218,19 @@ def test_the_service_overrides_carry_the_engines_ranges() -> None:
     for name, choices in SETTING_CHOICES.items():
         shown = next(s for s in props[name]["anyOf"] if s.get("type") != "null")
         assert tuple(shown["enum"]) == choices, name
+
+
+def test_on_stage_sees_every_stage_start_and_a_hook_that_reads_changes_nothing(small_overflow):
+    """The scene's hook for benchmarks (bench_scatter kicks the bed through it) is called as
+    each stage starts, in order, and a hook that only reads leaves the run the same to the
+    bit."""
+    from engine.scenes.stacking import run_stacking
+
+    seen: list[tuple[str, float]] = []
+    r = run_stacking({}, preset="paper", seed=2, overrides=SMALL_OVERFLOW,
+                     on_stage=lambda name, sim: seen.append((name, sim.time)))
+    assert [name for name, _ in seen] == [s.name for s in r.stages] == \
+        ["fill", "settle", "lift", "settle2"]
+    for k, (_, t) in enumerate(seen):
+        assert t == pytest.approx(sum(s.sim_time_s for s in r.stages[:k]), abs=1e-9)
+    assert r.angle_deg == small_overflow.angle_deg

@@ -147,8 +147,13 @@ def run_stacking(
     out_dir: str | Path | None = None,
     model: Mapping | None = None,
     overrides: Mapping[str, object] | None = None,
+    on_stage: Callable[[str, Simulation], None] | None = None,
 ) -> StackingResult:
-    """Run the whole stacking-angle protocol; see ``engine.api.run_stacking_angle``."""
+    """Run the whole stacking-angle protocol; see ``engine.api.run_stacking_angle``.
+
+    ``on_stage(name, sim)``, for benchmarks, is called as each stage ("fill", "settle", "lift",
+    "settle2") starts, before anything of it runs; what it does to ``sim`` is its own affair
+    (``benchmarks/bench_scatter.py`` kicks the bed before the lift)."""
     params = validate_parameters(parameters)
     settings = resolve_settings(preset, overrides)
     spec = ModelSpec.from_mapping(model)
@@ -187,6 +192,8 @@ def run_stacking(
     def stage(name: str, index: int):
         clock.stage, clock.stage_index = name, index
         clock.report(force=True)
+        if on_stage is not None:
+            on_stage(name, sim)
         return sim.time, sim.steps, time.perf_counter()
 
     def close(name: str, reason: str, t0: float, s0: int, w0: float) -> None:
