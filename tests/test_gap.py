@@ -243,3 +243,33 @@ def test_an_effect_seen_by_one_held_out_observable_alone_is_verified_by_its_evid
     fractions = [f for _, f in seen]
     assert all(b > a for a, b in zip(fractions[:-1], fractions[1:], strict=True))
     assert seen[-1] == ("report", 1.0) and max(fractions[:-1]) < 1.0
+
+
+def test_a_model_without_an_unmodelled_effect_reads_a_held_out_chi_square_of_its_dof(
+        monkeypatch):
+    """The held-out prediction is made at parameters re-calibrated on noisy lab data, so it
+    carries that noise too: a drop held out beside the drop that calibrates e differs from the
+    prediction by both lab errors, variance 2 se^2. Over 2000 synthetic labs with no effect
+    (a noiseless stand-in simulator: drops return 0.8 of e), the baseline's held-out
+    chi-square (1 dof) must average 1 within 0.1 (its standard error is 0.032); with the lab
+    noise alone in the denominator it averages 2."""
+    import engine.gap.diagnose as dg
+
+    def evaluate(model, observations, settings, seed, only=None):
+        e = model.resolved_parameters()["nut-steel.restitution"]
+        return {o.key: (0.8 * e, 1e-9) for o in observations
+                if only is None or o.observable in only}
+
+    monkeypatch.setattr(dg, "evaluate", evaluate)
+    rng = np.random.default_rng(7)
+    e_true, sd, n = 0.9 * STUDY_MEASURED["nut-steel.restitution"], 0.022, 20
+    chi2 = []
+    for _ in range(2000):
+        y = 0.8 * e_true + rng.normal(scale=sd / np.sqrt(n), size=2)
+        obs = [Observation("drop.restitution", {"plate": "steel"}, y[0], sd, n),
+               Observation("drop.restitution", {"plate": "steel", "height_m": 0.05}, y[1], sd,
+                           n, role="held_out")]
+        report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)),
+                             DiagnosisSettings(effects=[], mc_draws=2, ridge=0.0))
+        chi2.append(report["which"]["baseline_held_out_chi2"])
+    assert np.mean(chi2) == pytest.approx(1.0, abs=0.1)

@@ -351,11 +351,22 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     tick("re-calibrated baseline")
     pred0 = s_given + J @ delta0
     surrogate0 = s0 - pred0
-    sig0 = np.sqrt(lab_se**2 + se0**2)
-    z_given = (y - s_given) / np.sqrt(lab_se**2 + se_given**2)
-    z0 = (y - s0) / sig0
     cov = np.linalg.inv(J[ic].T @ (w[ic, None] * J[ic]) + np.diag(ridge)) if params else \
         np.zeros((0, 0))
+    # a held-out prediction made at re-calibrated parameters carries their error too: the lab
+    # noise of the calibration observations, mapped through the fit (J_h Cov J_h', its
+    # diagonal); without it a model with no unmodelled effect reads a held-out chi-square
+    # above its degrees of freedom. The calibration rows are fitted, not predicted: none.
+    par_var = np.zeros(len(keys))
+    if params and ih.size:
+        par_var[ih] = np.einsum("ij,jk,ik->i", J[ih], cov, J[ih])
+
+    def z_of(s: np.ndarray, se: np.ndarray) -> np.ndarray:
+        """Standardised residuals of a simulated model at re-calibrated parameters."""
+        return (y - s) / np.sqrt(lab_se**2 + se**2 + par_var)
+
+    z_given = (y - s_given) / np.sqrt(lab_se**2 + se_given**2)
+    z0 = z_of(s0, se0)
 
     def rms(z: np.ndarray) -> float:
         return float(np.sqrt(np.mean(z**2))) if z.size else math.nan
@@ -367,10 +378,12 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
              "simulated_given": float(s_given[i]), "sim_se_given": float(se_given[i]),
              "z_given": float(z_given[i]),
              "simulated_recalibrated": float(s0[i]), "sim_se": float(se0[i]),
+             "parameter_se": float(np.sqrt(par_var[i])),
              "surrogate_error": float(surrogate0[i]), "z_recalibrated": float(z0[i])}
             for k, i in idx.items()],
         "gap_split_given": _split(y - s_given, lab_se, se_given, np.zeros(len(keys))),
-        "gap_split_held_out": _split((y - s0)[ih], lab_se[ih], se0[ih], surrogate0[ih]),
+        "gap_split_held_out": _split((y - s0)[ih], lab_se[ih], se0[ih], surrogate0[ih],
+                                     par_var[ih]),
         "parameter_gap": [
             {"parameter": p, "given": given[p], "bench_mapped": theta0[p],
              "se": float(math.sqrt(max(cov[j, j], 0.0))), "gap": theta0[p] - given[p]}
@@ -406,8 +419,8 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                 S[idx[k]] = (m - base[k][0]) / a_probe
                 S_se[idx[k]] = math.hypot(se, base[k][1]) / a_probe
         tick(f"signature of {name}")
-        cand = _fit_candidate(eff, S, S_se, y, s_given, se_given, lab_se, J, w, ridge, ic, ih,
-                              params, settings, rng)
+        cand = _fit_candidate(eff, S, S_se, y, s_given, se_given, lab_se, par_var, J, w,
+                              ridge, ic, ih, params, settings, rng)
         cand["parameters"] = {p: given[p] + cand["parameter_change"][p] for p in params}
         pred_vector = cand.pop("predicted_vector")
         cand["predicted"] = {k: float(pred_vector[i]) for k, i in idx.items()}
@@ -418,14 +431,16 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         shift, shift_se = np.abs(g) * eff.reference, S_se * eff.reference
         cand["unabsorbed_signature"] = {k: float(g[i] * eff.reference) for k, i in idx.items()}
         # smallest magnitude each held-out observable detects at this budget: a shift of
-        # twice its noise (lab and the signature's seed noise), after re-calibration
-        noise = np.sqrt(lab_se**2 + shift_se**2)
+        # twice its noise (lab, the re-calibrated parameters' and the signature's seed
+        # noise), after re-calibration
+        noise = np.sqrt(lab_se**2 + par_var + shift_se**2)
         cand["smallest_detectable"] = {
             keys[i]: (float(2.0 * noise[i] / abs(g[i])) if abs(g[i]) > 0 else None)
             for i in ih}
         cand["reaches_held_out"] = bool(ih.size and np.any(np.abs(g[ih]) > 0))
         cand["identifiable"] = bool(ih.size and np.any(
-            (shift[ih] > 2.0 * lab_se[ih]) & (shift[ih] > 3.0 * shift_se[ih])))
+            (shift[ih] > 2.0 * np.sqrt(lab_se[ih]**2 + par_var[ih]))
+            & (shift[ih] > 3.0 * shift_se[ih])))
         candidates.append(cand)
     # identifiable candidates first, then any other that moves a held-out observable at all
     # (a signature under the noise at the reference magnitude may still fit a larger gap)
@@ -458,7 +473,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         m_eff = eff.apply(model.updated(parameters=theta), 1.0 if eff.categorical else a)
         v = evaluate(m_eff, obs, settings, seed)
         sv, sev = _arr(v, keys, 0), _arr(v, keys, 1)
-        zv = (y - sv) / np.sqrt(lab_se**2 + sev**2)
+        zv = z_of(sv, sev)
         cand["verified"] = verified_record(
             zv, sv, np.array([cand["predicted"][k] for k in keys]), theta)
         verified.append(cand)
@@ -502,8 +517,8 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
             tick(f"sensitivities with {eff.name}")
             # the local model in the fit's terms: s(a', th') = s0' + a' S + J (th' - given)
             s0_loc = v0 - a * S_loc - J_loc @ (th - np.array([given[p] for p in params]))
-            refit = _fit_candidate(eff, S_loc, S_loc_se, y, s0_loc, se_given, lab_se, J_loc,
-                                   w, ridge, ic, ih, params, settings, rng)
+            refit = _fit_candidate(eff, S_loc, S_loc_se, y, s0_loc, se_given, lab_se,
+                                   par_var, J_loc, w, ridge, ic, ih, params, settings, rng)
             # the step, halved up to twice while it does not lower the held-out error (the
             # local model holds only near the point)
             d_a = refit["magnitude"] - a
@@ -518,7 +533,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                 v = evaluate(eff.apply(model.updated(parameters=theta2), a2), obs, settings,
                              seed)
                 sv2, sev2 = _arr(v, keys, 0), _arr(v, keys, 1)
-                zv2 = (y - sv2) / np.sqrt(lab_se**2 + sev2**2)
+                zv2 = z_of(sv2, sev2)
                 # better on the held-out observations and still re-calibrated: the
                 # calibration observations fitted to within noise (or no worse than before)
                 cal_ok = rms(zv2[ic]) <= max(2.0, cand["verified"]["calibration_rms"])
@@ -589,11 +604,12 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     return report
 
 
-def _fit_candidate(eff: Effect, S, S_se, y, s0, se0, lab_se, J, w, ridge, ic, ih, params,
-                   settings: DiagnosisSettings, rng) -> dict:
+def _fit_candidate(eff: Effect, S, S_se, y, s0, se0, lab_se, par_var, J, w, ridge, ic, ih,
+                   params, settings: DiagnosisSettings, rng) -> dict:
     """Magnitude minimising the held-out error with parameters re-calibrated on the
-    calibration observables (all linear around the re-calibrated baseline)."""
-    sig = np.sqrt(lab_se**2 + se0**2)
+    calibration observables (all linear around the re-calibrated baseline); ``par_var`` is
+    the held-out predictions' variance from the re-calibrated parameters' error."""
+    sig = np.sqrt(lab_se**2 + se0**2 + par_var)
     lo, hi = eff.bounds
 
     def held_z(a: float, S_: np.ndarray, y_: np.ndarray, s_: np.ndarray) -> np.ndarray:
@@ -650,20 +666,24 @@ def recal_fn_generic(J, r, w, ridge, ic, params) -> np.ndarray:
 
 
 def _split(resid: np.ndarray, lab_se: np.ndarray, sim_se: np.ndarray,
-           surrogate: np.ndarray) -> dict:
-    """Mean square gap split into lab noise, seed noise, surrogate error and the remainder
-    (in units of the observables' own scales: each term divided by the combined noise)."""
+           surrogate: np.ndarray, par_var: np.ndarray | None = None) -> dict:
+    """Mean square gap split into lab noise, seed noise, the re-calibrated parameters'
+    error (held-out rows), surrogate error and the remainder (in units of the observables'
+    own scales: each term divided by the combined noise)."""
     if resid.size == 0:
         return {}
-    sig2 = lab_se**2 + sim_se**2
+    par_var = np.zeros_like(resid) if par_var is None else par_var
+    sig2 = lab_se**2 + sim_se**2 + par_var
     total = float(np.mean(resid**2 / sig2))
     lab = float(np.mean(lab_se**2 / sig2))
     sim = float(np.mean(sim_se**2 / sig2))
+    par = float(np.mean(par_var / sig2))
     sur = float(np.mean(surrogate**2 / sig2))
-    return {"total": total, "lab_noise": lab, "sim_seed_noise": sim, "surrogate": sur,
-            "remainder": max(0.0, total - lab - sim - sur),
+    return {"total": total, "lab_noise": lab, "sim_seed_noise": sim,
+            "parameter_noise": par, "surrogate": sur,
+            "remainder": max(0.0, total - lab - sim - par - sur),
             "note": "mean over observables of (residual / combined noise)^2; noise alone "
-                    "gives lab + seed = 1 on average"}
+                    "gives lab + seed + parameter = 1 on average"}
 
 
 def _chi2_sf(x: float, k: int) -> float:
