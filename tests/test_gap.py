@@ -273,3 +273,27 @@ def test_a_model_without_an_unmodelled_effect_reads_a_held_out_chi_square_of_its
                              DiagnosisSettings(effects=[], mc_draws=2, ridge=0.0))
         chi2.append(report["which"]["baseline_held_out_chi2"])
     assert np.mean(chi2) == pytest.approx(1.0, abs=0.1)
+
+
+def test_a_baseline_consistent_with_noise_simulates_no_candidate(monkeypatch):
+    """The verdict names an effect only where the baseline's held-out chi-square has p below
+    ``name_p`` (0.01): above it no candidate could be named, so none is simulated. Stand-in
+    simulator: the angle reads 40 deg, the lab 40.1 (z about 0.1), the lever would move it to
+    30; the lever's signature is taken (one evaluation) but it is never verified."""
+    import engine.gap.diagnose as dg
+
+    inner = stand_in_evaluate(
+        lambda m: 30.0 if m.model.get("rolling_lever") == "element" else 40.0, angle_sd=0.5)
+    calls = []
+    monkeypatch.setattr(dg, "evaluate", lambda *a, **k: calls.append(1) or inner(*a, **k))
+    e = STUDY_MEASURED["nut-steel.restitution"]
+    obs = [Observation("drop.restitution", {"plate": "steel"}, 0.8 * e, 0.022, 20),
+           Observation("stacking.angle", {"preset": "quick"}, 40.1, 0.535, 20)]
+    report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)),
+                         DiagnosisSettings(effects=["lever"], mc_draws=20))
+    assert report["which"]["baseline_p"] > 0.5
+    assert report["which"]["verdict"].startswith("no unmodelled effect detected")
+    (lever,) = report["which"]["candidates"]
+    assert lever["identifiable"] and "verified" not in lever
+    # as given, one sensitivity (e nut-steel), the re-calibrated baseline, the signature
+    assert len(calls) == 4

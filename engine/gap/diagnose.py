@@ -28,7 +28,8 @@ Method (every number from the simulator; a linear surrogate only chooses where t
    magnitude and the re-calibrated parameters is simulated; the verified held-out error
    (before / after) decides, and the surrogate error is the verified minus the predicted.
    "No unmodelled effect detected" when the baseline's held-out residuals are consistent with
-   noise (chi-square p > 0.01) or no candidate beats the baseline by more than its noise.
+   noise (chi-square p > 0.01; then no candidate is simulated, as none could be named) or no
+   candidate beats the baseline by more than its noise.
 
 Why this module is longer than 500 lines: the diagnosis is one procedure (where, which, how
 far) over shared arrays (observations, Jacobian, weights); its steps are functions here,
@@ -158,6 +159,9 @@ class DiagnosisSettings:
     # observations and is kept while the held-out error falls
     n_refine: int = 2
     detect_chi2: float = 9.0  # held-out chi-square drop an effect must bring (3 sigma, 1 dof)
+    # an effect is named only where the baseline's held-out chi-square has p below this;
+    # above it no candidate is simulated (none could be named, whatever it read)
+    name_p: float = 0.01
     seed: int = 0
     mc_draws: int = 300
     # processes the simulations of one evaluation run in (bench tests, stacking seeds); the
@@ -406,6 +410,8 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     candidates = []
     rng = np.random.default_rng(seeded(seed, "mc"))
     chi2_base = float(np.sum(z0[ih] ** 2))
+    n_h = int(ih.size)
+    p_base = _chi2_sf(chi2_base, n_h) if n_h else 1.0
     # without held-out observables nothing can be attributed: the signatures are not taken
     for name in effect_names if ih.size else []:
         eff: Effect = EFFECTS[name]
@@ -459,6 +465,11 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     by_evidence = sorted([c for c in candidates if c["identifiable"]],
                          key=lambda c: -c["evidence_bic"])
     pool += [c for c in by_evidence[:N_EVIDENCE] if c not in pool]
+    # a baseline that fits the held-out observations within noise leaves nothing to
+    # attribute: the verdict cannot name a candidate, so none is simulated (in a blind case
+    # with no effect, seed 4's case 0, they took about two thirds of its 33-36 min)
+    if p_base > settings.name_p:
+        pool = []
 
     def refine_budget(c: dict) -> int:
         return 0 if not params or EFFECTS[c["effect"]].categorical else settings.n_refine
@@ -553,13 +564,11 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         n_steps[0] -= 2 * refine_budget(cand) - (done[0] - ticks_before)
 
     base_rms = rms(z0[ih])
-    n_h = int(ih.size)
-    p_base = _chi2_sf(chi2_base, n_h) if n_h else 1.0
     verdict, best = "no unmodelled effect detected", None
     ranked = sorted(verified, key=lambda c: c["verified"]["held_out_rms"])
     if n_h == 0:
         verdict = "no held-out observables: nothing to attribute"
-    elif p_base > 0.01:
+    elif p_base > settings.name_p:
         verdict = ("no unmodelled effect detected: the held-out residuals of the re-calibrated "
                    f"model are consistent with noise (chi2 {chi2_base:.1f}, {n_h} dof, "
                    f"p {p_base:.2g})")
