@@ -155,10 +155,10 @@ def test_kernel_rattling_keeps_the_nuts_mass_and_takes_energy_from_the_drop():
     assert np.mean(plain.values) - np.mean(rattled.values) > 3 * se
 
 
-def stand_in_evaluate(angle, angle_sd, drop_ratio=lambda o: 0.8):
+def stand_in_evaluate(angle, angle_sd, drop_ratio=lambda o: 0.8, drop_sd=0.003):
     """A stand-in for ``engine.gap.diagnose.evaluate`` with known answers: the stacking angle
     reads ``angle(model)`` deg (sd ``angle_sd``), a drop ``drop_ratio(observation)`` of the
-    model's nut-steel restitution (sd 0.003)."""
+    model's nut-steel restitution (sd ``drop_sd``)."""
 
     def evaluate(model, observations, settings, seed, only=None):
         e = model.resolved_parameters()["nut-steel.restitution"]
@@ -169,7 +169,7 @@ def stand_in_evaluate(angle, angle_sd, drop_ratio=lambda o: 0.8):
             if o.observable == "stacking.angle":
                 out[o.key] = (angle(model), angle_sd)
             else:
-                out[o.key] = (drop_ratio(o) * e, 0.003)
+                out[o.key] = (drop_ratio(o) * e, drop_sd)
         return out
 
     return evaluate
@@ -255,12 +255,7 @@ def test_a_model_without_an_unmodelled_effect_reads_a_held_out_chi_square_of_its
     noise alone in the denominator it averages 2."""
     import engine.gap.diagnose as dg
 
-    def evaluate(model, observations, settings, seed, only=None):
-        e = model.resolved_parameters()["nut-steel.restitution"]
-        return {o.key: (0.8 * e, 1e-9) for o in observations
-                if only is None or o.observable in only}
-
-    monkeypatch.setattr(dg, "evaluate", evaluate)
+    monkeypatch.setattr(dg, "evaluate", stand_in_evaluate(None, None, drop_sd=1e-9))
     rng = np.random.default_rng(7)
     e_true, sd, n = 0.9 * STUDY_MEASURED["nut-steel.restitution"], 0.022, 20
     chi2 = []

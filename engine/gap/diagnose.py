@@ -364,6 +364,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     par_var = np.zeros(len(keys))
     if params and ih.size:
         par_var[ih] = np.einsum("ij,jk,ik->i", J[ih], cov, J[ih])
+    held_noise = np.sqrt(lab_se**2 + par_var)  # what a held-out reading is known to, less seeds
 
     def z_of(s: np.ndarray, se: np.ndarray) -> np.ndarray:
         """Standardised residuals of a simulated model at re-calibrated parameters."""
@@ -439,13 +440,13 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         # smallest magnitude each held-out observable detects at this budget: a shift of
         # twice its noise (lab, the re-calibrated parameters' and the signature's seed
         # noise), after re-calibration
-        noise = np.sqrt(lab_se**2 + par_var + shift_se**2)
+        noise = np.hypot(held_noise, shift_se)
         cand["smallest_detectable"] = {
             keys[i]: (float(2.0 * noise[i] / abs(g[i])) if abs(g[i]) > 0 else None)
             for i in ih}
         cand["reaches_held_out"] = bool(ih.size and np.any(np.abs(g[ih]) > 0))
         cand["identifiable"] = bool(ih.size and np.any(
-            (shift[ih] > 2.0 * np.sqrt(lab_se[ih]**2 + par_var[ih]))
+            (shift[ih] > 2.0 * held_noise[ih])
             & (shift[ih] > 3.0 * shift_se[ih])))
         candidates.append(cand)
     # identifiable candidates first, then any other that moves a held-out observable at all
@@ -505,7 +506,6 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
             a = cand["magnitude"]
             # only a model that fails its held-out observations is refined: one that already
             # fits them to within noise (chi-square p > 0.05) would only be fitted to noise
-            n_h = int(ih.size)
             if a <= 0 or _chi2_sf(n_h * cand["verified"]["held_out_rms"] ** 2, n_h) > 0.05:
                 break
             theta = cand["verified"]["parameters"]
