@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from engine.params import STUDY_MEASURED
+from engine.params import STUDY_MEASURED, ParameterError
 from engine.scenes.bench import (
     BenchModel,
     bulk_density_test,
@@ -78,6 +78,27 @@ def test_glued_group_slides_at_atan_mu(mu):
     assert r.n == 2 and set(r.extra["modes"]) == {"slid"}
     for v in r.values:
         assert mu - 0.001 < v < mu + 0.008
+
+
+def test_a_loaded_group_slides_at_the_same_tilt_unless_its_contacts_adhere():
+    # Coulomb's cap is proportional to the load, so a weight on the group (8 times its own)
+    # leaves the tilt where it was (the replicates' headings are the same: same seed). With
+    # sjkr cohesion the cap gains mu k pi R* d per contact, a share that falls with the load
+    # (d ~ F^(2/3), so F_c / F ~ F^(-1/3)): the light group holds the steeper tilt. At
+    # 2e4 J/m3 the light group's boost is about 10 %; the loaded one keeps about half of it.
+    model = _model()
+    light = slide_test(model, "steel", n=2, seed=2)
+    loaded = slide_test(model, "steel", n=2, seed=2, load=8.0)
+    assert loaded.conditions == {"plate": "steel", "load": 8.0}
+    assert loaded.values == pytest.approx(light.values, abs=1e-3)
+    sticky = model.updated(model={"cohesion": "sjkr"},
+                           cohesion={"nut-nut": 2.0e4, "nut-steel": 2.0e4})
+    light_c = slide_test(sticky, "steel", n=2, seed=2).mean
+    loaded_c = slide_test(sticky, "steel", n=2, seed=2, load=8.0).mean
+    assert light_c > 1.05 * light.mean
+    assert light.mean + 0.005 < loaded_c < light_c - 0.01
+    with pytest.raises(ParameterError, match="load"):
+        slide_test(model, "steel", n=1, load=60.0)
 
 
 @pytest.mark.parametrize("lever", ["com", "element"])

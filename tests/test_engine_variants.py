@@ -50,6 +50,7 @@ VARIANT_TESTS = {
     ("rolling_lever", "reduced"): "test_type_a_lever_of_a_two_sphere_clump",
     ("cohesion", "off"): "test_sjkr_resting_sphere_sinks_to_the_cohesive_equilibrium",
     ("cohesion", "sjkr"): "test_sjkr_resting_sphere_sinks_to_the_cohesive_equilibrium",
+    ("cohesion", "sjkr_net"): "test_sjkr_attraction_raises_the_friction_cap_and_sjkr_net_not",
     ("rolling_limit", "step"): "test_engine_motion.py::"
                                "test_raw_type_a_chatters_at_rest_and_the_limiter_removes_it",
     ("rolling_limit", "none"): "test_engine_motion.py::"
@@ -152,11 +153,13 @@ def _glued_group():
     return make_template(spheres, name="four-nuts")
 
 
-def _incline_slope(angle_deg: float, mu: float, model: dict, t_end: float = 0.4):
-    """The glued group on a plate tilted by angle: (x drift over the second half, fitted
-    down-slope acceleration after the 0.1 s landing transient)."""
-    tpl = _glued_group()
-    pair = PairProperties(restitution=0.3, static_friction=mu, rolling_friction=0.3)
+def _incline_slope(angle_deg: float, mu: float, model: dict, t_end: float = 0.4,
+                   tpl=None, cohesion: float = 0.0):
+    """The glued group (or ``tpl``) on a plate tilted by angle: (x drift over the second half,
+    fitted down-slope acceleration after the 0.1 s landing transient)."""
+    tpl = _glued_group() if tpl is None else tpl
+    pair = PairProperties(restitution=0.3, static_friction=mu, rolling_friction=0.3,
+                          cohesion_energy_density=cohesion)
     sim = _sim(pair, _tilted(angle_deg), DT_4MM, model=model)
     sim.add_plane((0, 0, 0), (0, 0, 1), "steel")
     sim.add_body(tpl, "nut", (0.0, 0.0, float(tpl.sphere_radius.max()) - 2e-6))
@@ -229,6 +232,46 @@ def test_sjkr_resting_sphere_sinks_to_the_cohesive_equilibrium():
     assert sunk["off"] == pytest.approx(equilibrium(0.0), rel=1e-4)
     assert sunk["sjkr"] == pytest.approx(equilibrium(k), rel=1e-4)
     assert sunk["sjkr"] > 1.5 * sunk["off"]  # the test is not blind to cohesion
+
+
+def test_sjkr_attraction_raises_the_friction_cap_and_sjkr_net_not():
+    # Four 5 mm spheres glued in a square on a tilted plate, cohesion k on each contact. At rest
+    # each contact's Hertz force carries its share of the weight plus the attraction
+    # F_c = k pi R d. With sjkr the Coulomb cap sees the Hertz force (LIGGGHTS' default), so the
+    # group holds up to tan = mu (1 + 4 F_c / (m g cos)) and slides with
+    # a = g sin - mu (g cos + 4 F_c / m); with sjkr_net the cap sees the net force, which is
+    # the weight's share, and Coulomb's tan = mu holds as without cohesion.
+    radius, k, mu = 0.005, 3.0e4, 0.5
+    tpl = make_template([(x, y, 0.0, 5.0) for x in (-8.0, 8.0) for y in (-8.0, 8.0)],
+                        name="four-spheres")
+    m = tpl.mass(NUT.density)
+    hertz = 4.0 / 3.0 * _e_star(NUT, STEEL) * math.sqrt(radius)
+
+    def attraction(angle_deg: float) -> float:
+        load = m * G * math.cos(math.radians(angle_deg)) / 4.0
+        lo, hi = 0.0, 1e-3  # hertz d^1.5 - k pi R d = load has one root > 0
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (lo, mid) if hertz * mid**1.5 - k * math.pi * radius * mid > load \
+                else (mid, hi)
+        return k * math.pi * radius * 0.5 * (lo + hi)
+
+    boost = 4.0 * attraction(26.6) / (m * G * math.cos(math.radians(26.6)))
+    assert 0.1 < boost < 0.3  # the attraction is a sizeable part of the load
+    off = {"rolling": "off"}
+    held = math.degrees(math.atan(mu * (1.0 + 0.5 * boost)))
+    drift, _ = _incline_slope(held, mu, {**off, "cohesion": "sjkr"}, 0.5, tpl, k)
+    assert abs(drift) < 2e-6  # held: the tangential spring deforms by micrometres only
+    _, slope = _incline_slope(held, mu, {**off, "cohesion": "sjkr_net"}, 0.4, tpl, k)
+    a = math.radians(held)
+    assert slope == pytest.approx(G * (math.sin(a) - mu * math.cos(a)), rel=1e-3)
+    steep = math.degrees(math.atan(mu * (1.0 + 1.6 * boost)))
+    _, slope = _incline_slope(steep, mu, {**off, "cohesion": "sjkr"}, 0.4, tpl, k)
+    a = math.radians(steep)
+    cap_gain = mu * 4.0 * attraction(steep) / m
+    # the unequal loads of the front and back contacts change the summed attraction at second
+    # order (about 0.3 %); 3 % of the gain covers it and the fit
+    assert abs(slope - G * (math.sin(a) - mu * math.cos(a)) + cap_gain) < 0.03 * cap_gain
 
 
 # ----------------------------------------------------------------------------- rolling

@@ -19,6 +19,7 @@ from engine.dem.jit import njit, njit_inline
 from engine.dem.kinematics import is_still, point_velocity
 from engine.dem.materials import (
     COHESION_OFF,
+    COHESION_SJKR_NET,
     COULOMB_TOTAL,
     NORMAL_HERTZ,
     ROLLING_LEVER_COM,
@@ -125,11 +126,15 @@ def contact(bodies, spheres, tables, model, dt, i, other, n, overlap, hist, roll
     else:
         fn, sn = normal_hertz_clipped(overlap, sqrt_rd, vn, e_star, beta, m_star)
 
-    # cohesion
+    # cohesion; the Coulomb and rolling caps below see fn_cap: the Hertz force before the
+    # attraction (sjkr) or the net force (sjkr_net)
+    fn_cap = fn
     if model.cohesion == COHESION_OFF:
         fn = cohesion_off(fn, overlap, r_star, tables.k_coh[ta, tb])
     else:
         fn = cohesion_sjkr(fn, overlap, r_star, tables.k_coh[ta, tb])
+        if model.cohesion == COHESION_SJKR_NET:
+            fn_cap = fn
     f = (fn * nx, fn * ny, fn * nz)
 
     # tangential, with its Coulomb cap
@@ -138,7 +143,7 @@ def contact(bodies, spheres, tables, model, dt, i, other, n, overlap, hist, roll
             n, vr, vn, (hist[h, 0], hist[h, 1], hist[h, 2]), sqrt_rd, tables.g_star[ta, tb],
             beta, m_star, dt,
         )
-        limit = tables.mu_s[ta, tb] * abs(fn)
+        limit = tables.mu_s[ta, tb] * abs(fn_cap)
         if model.coulomb == COULOMB_TOTAL:
             t, xi = coulomb_total(xi, vt, st, c_t, limit)
         else:
@@ -158,7 +163,7 @@ def contact(bodies, spheres, tables, model, dt, i, other, n, overlap, hist, roll
     if model.rolling == ROLLING_OFF or mu_r <= 0.0:
         rolling_off()
         return
-    afn = abs(fn)
+    afn = abs(fn_cap)
     if model.rolling == ROLLING_TYPE_A:
         rj_lever = rj if b >= 0 else ri  # a wall: the element lever is a's own radius
         if model.rolling_lever == ROLLING_LEVER_COM:

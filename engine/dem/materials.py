@@ -104,7 +104,11 @@ MODEL_TABLE: dict[str, tuple[tuple[str, str], ...]] = {
     "cohesion": (
         ("off", "no cohesion"),
         ("sjkr", "simplified JKR: attraction k pi R* d = k x Hertz contact area "
-                 "(k = cohesion_energy_density, J/m3)"),
+                 "(k = cohesion_energy_density, J/m3); the Coulomb and rolling caps see the "
+                 "Hertz force before the attraction, so cohesion raises them (LIGGGHTS' "
+                 "default, tangential_reduce off)"),
+        ("sjkr_net", "as sjkr, but the caps see the net normal force (attraction "
+                     "subtracted; LIGGGHTS' tangential_reduce on)"),
     ),
     "rolling_limit": (
         ("step", "type_a limited so that one step cannot reverse the rotation (no chatter)"),
@@ -155,6 +159,7 @@ ROLLING_LEVER_ELEMENT = model_id("rolling_lever", "element")
 ROLLING_LEVER_REDUCED = model_id("rolling_lever", "reduced")
 COHESION_OFF = model_id("cohesion", "off")
 COHESION_SJKR = model_id("cohesion", "sjkr")
+COHESION_SJKR_NET = model_id("cohesion", "sjkr_net")
 ROLLING_LIMIT_STEP = model_id("rolling_limit", "step")
 ROLLING_LIMIT_NONE = model_id("rolling_limit", "none")
 ROLLING_LIMIT_IMPLICIT = model_id("rolling_limit", "implicit")

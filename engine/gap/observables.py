@@ -73,7 +73,10 @@ OBSERVABLES: dict[str, ObservableSpec] = {s.name: s for s in (
                                          description="drop height (default 0.2 m)"))),
     ObservableSpec("slide.tan_tilt", "", 0.0, math.tan(math.radians(80.0)),
                    "tangent of the plate tilt at which a glued group of nuts slides "
-                   "(a tilt of 0 to 80 deg)", (PLATE,)),
+                   "(a tilt of 0 to 80 deg)",
+                   (PLATE, ConditionSpec("load", low=0.0, high=50.0, unit="x the group's weight",
+                                         description="a weight on the group, as a multiple of "
+                                                     "its own weight (default 0)"))),
     ObservableSpec("roll.tan_tilt", "", 0.0, math.tan(math.radians(80.0)),
                    "tangent of the plate tilt at which a nut rolls (a tilt of 0 to 80 deg)",
                    (PLATE, ConditionSpec("laid", choices=("thickness", "width"),

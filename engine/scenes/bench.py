@@ -75,7 +75,7 @@ class BenchModel:
         drawn per nut, lengths kept: the aspect spread of study section 1)
     model : contact sub-model names by slot (``engine.dem.materials.MODEL_CHOICES``)
     cohesion : cohesion energy density (J/m3) per pair "nut-nut" / "nut-steel" (used when
-        ``model["cohesion"] == "sjkr"``)
+        ``model["cohesion"]`` is not "off")
     protocol : bench protocol settings (``DEFAULT_PROTOCOL`` keys)
     stacking : stacking-test settings (``engine.api.run_stacking_angle`` preset, overrides)
     kernel : a kernel inside each dropped and rolled nut (``KERNEL_DEFAULTS`` keys; off while
@@ -661,15 +661,31 @@ def _place_on_plate(sim: Simulation, tpl: ClumpTemplate, q: np.ndarray, top: flo
     return sim.add_body(tpl, "nut", (xy[0], xy[1], z), q)
 
 
-def slide_test(model: BenchModel, plate: str = "steel", n: int = 5, seed: int = 0) -> BenchResult:
+LOAD_MAX = 50.0  # the heaviest weight on a slide group, x the group's own weight
+
+
+def slide_test(model: BenchModel, plate: str = "steel", n: int = 5, seed: int = 0,
+               load: float | None = None) -> BenchResult:
     """Static friction: four nuts glued side by side lying flat on a plate that is raised
     slowly until the group slides; the observable is tan(tilt at sliding).
 
     Replicates: the group is put down at a uniformly random heading (and, on the nut plate, a
     random spot, dropped 1 mm and settled in the plate's hollows before the tilt starts).
+    ``load`` (a condition; the lab's test has none): a weight on the group, as a multiple of the
+    group's own weight, modelled as the group made 1 + load times as dense (mass and inertia
+    scaled, the centre of mass where it was). Coulomb friction does not depend on the load; an
+    adhesive contact's share of the cap does (docs/gap.md, "Cohesion"), so the loaded slide
+    tells cohesion from friction.
     """
     if plate not in ("steel", "nut"):
         raise ParameterError("plate", "allowed: steel, nut")
+    conditions: dict[str, object] = {"plate": plate}
+    factor = 1.0
+    if load is not None:
+        if not (math.isfinite(float(load)) and 0.0 <= float(load) <= LOAD_MAX):
+            raise ParameterError("load", f"allowed range [0, {LOAD_MAX:g}] x the group's weight")
+        factor = 1.0 + float(load)
+        conditions["load"] = float(load)
     rng = np.random.default_rng(seed)
     base = model.template()
     values, modes = [], []
@@ -689,12 +705,16 @@ def slide_test(model: BenchModel, plate: str = "steel", n: int = 5, seed: int = 
             top = _add_nut_plate(sim, base, 0.06, 0.05)
             xy = tuple(rng.uniform(-0.5, 0.5, 2) * (_extent(base, 0), _extent(base, 1)))
             body = _place_on_plate(sim, group, q, top, xy, drop=0.001)
+        if factor != 1.0:  # before its first step, so its inverse inertia follows
+            sim.b_mass[body] *= factor
+            sim.b_invmass[body] /= factor
+            sim.b_inertia[body] *= factor
         _settle(sim, body, float(model.proto("settle_time_s")))
         angle, info = _tilt_until_motion(sim, body, model)
         if math.isfinite(angle):
             values.append(math.tan(angle))
             modes.append(info["mode"])
-    return BenchResult(observable="slide.tan_tilt", conditions={"plate": plate}, values=values,
+    return BenchResult(observable="slide.tan_tilt", conditions=conditions, values=values,
                        extra={"modes": modes, "attempts": n})
 
 

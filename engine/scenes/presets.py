@@ -92,7 +92,7 @@ class StackingSettings:
     sleep_rule: str = "exact"  # or "speed" (thresholds, not exact)
     template: str = "nut"  # "nut", "sphere:R_mm" or the (x, y, z, r) mm rows as JSON text
     # cohesion energy density of the simplified JKR law (J/m3), read only when the contact
-    # model's cohesion slot is "sjkr" (docs/physics.md); 0 = none
+    # model's cohesion slot is not "off" (docs/engine.md); 0 = none
     cohesion_nut_nut: float = 0.0
     cohesion_nut_steel: float = 0.0
     # which measurement is the headline angle_deg: "silhouette" (default: the target 39.59 deg
@@ -215,8 +215,8 @@ SETTING_RANGES: dict[str, Range] = {
     "lift_clearance_mm": Range(0, 100, "mm"),
     "min_stage_time": Range(0, 10, "s"),
     "final_settle_min": Range(0, 60, "s", note="(not above final_settle_cap; 0: min_stage_time)"),
-    "cohesion_nut_nut": Range(0, 1e6, "J/m3", note="(read with cohesion model sjkr)"),
-    "cohesion_nut_steel": Range(0, 1e6, "J/m3", note="(read with cohesion model sjkr)"),
+    "cohesion_nut_nut": Range(0, 1e6, "J/m3", note="(read with cohesion model sjkr or sjkr_net)"),
+    "cohesion_nut_steel": Range(0, 1e6, "J/m3", note="(read with cohesion model sjkr or sjkr_net)"),
     "sleep_speed": Range(0, 0.1, "m/s", note="(0: no sleeping)"),
     "sleep_time": Range(0.001, 10, "s"),
     "n_sectors": Range(8, 72),

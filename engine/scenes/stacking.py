@@ -44,7 +44,7 @@ FLUSH_PACKING = 0.6
 def materials_from_parameters(p: Mapping[str, float], cohesion_nut_nut: float = 0.0,
                               cohesion_nut_steel: float = 0.0):
     """Materials and pair properties of the nut / steel scene from the public parameters (and
-    the cohesion energy densities, J/m3, read by the "sjkr" cohesion model only)."""
+    the cohesion energy densities, J/m3, read by the "sjkr" and "sjkr_net" cohesion models only)."""
     nut = Material("nut", p["nut.density"], p["nut.poisson_ratio"], p["nut.shear_modulus"])
     steel = Material("steel", p["steel.density"], p["steel.poisson_ratio"],
                      p["steel.shear_modulus"])
