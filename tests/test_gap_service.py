@@ -98,10 +98,12 @@ def test_rest_refuses_stacking_observables(api):
 
 
 def test_rest_refuses_conditions_a_bench_test_does_not_take(api):
-    """An unknown condition, or a number where the test takes a name, is a 422 naming it (it
-    reached the bench test as a keyword and crashed the diagnosis: a 500 with a traceback)."""
+    """An unknown condition, a number where the test takes a name or one outside its range is a
+    422 naming it (it reached the bench test as a keyword and crashed the diagnosis: a 500 with
+    a traceback)."""
     for observable, conditions in (("drop.restitution", {"x": 1e7}),
                                    ("slide.tan_tilt", {"n": 3}),
+                                   ("slide.tan_tilt", {"load": 80.0}),
                                    ("roll.tan_tilt", {"plate": 1.0}),
                                    ("bulk.density", {"plate": "steel"})):
         body = {"observations": [{"observable": observable, "conditions": conditions,
