@@ -202,7 +202,8 @@ for _effect in (
            "study's sds times the magnitude", "multiple of the study's sds", 1.0, (0.0, 3.0),
            _spread),
     Effect("cohesion", "weak moisture cohesion: simplified JKR attraction k pi R* d on every "
-           "contact", "J/m3", 2.0e4, (0.0, 2.0e5), _cohesion),
+           "contact, which adds to the friction and rolling moment the contact holds",
+           "J/m3", 2.0e4, (0.0, 2.0e5), _cohesion),
     Effect("rolling_form", "rolling resistance as EDEM type C (elastic-plastic spring-dashpot) "
            "instead of type A", "switch", 1.0, (0.0, 1.0), _rolling_form, categorical=True),
     Effect("lever", "type A lever arm = the element sphere's radius instead of the distance "
