@@ -36,6 +36,23 @@ def test_effects_are_off_at_zero_and_change_the_model_otherwise():
         assert changed.to_dict() != base.to_dict(), name
 
 
+def test_a_loaded_slide_is_the_light_one_weighted_same_headings():
+    # With the element lever a glued group whose contact line lies across the slope rocks at
+    # tan ~ mu_r (0.47) before it slides at mu_s (0.61); which heading a replicate gets
+    # decides it. Drawn independently, a light slide that slid and a loaded one that rocked
+    # read as a load dependence, which only cohesion has: a lever case of the blind benchmark
+    # was once named "cohesion" that way. The two share their seeds, so they rock together.
+    params = {**STUDY_MEASURED, "nut-steel.static_friction": 0.6065,
+              "nut-steel.rolling_friction": 0.4727}
+    model = EFFECTS["lever"].apply(BenchModel(parameters=params), 1.0)
+    light = Observation("slide.tan_tilt", {"plate": "steel"}, 0.6, 0.028, 20)
+    loaded = Observation("slide.tan_tilt", {"plate": "steel", "load": 20.0}, 0.6, 0.028, 20)
+    out = evaluate(model, [light, loaded], DiagnosisSettings(replicates={"slide.tan_tilt": 2}),
+                   seed=4)
+    assert out[light.key][0] < 0.59  # one of the two headings rocked (seed 4: 0.577)
+    assert out[loaded.key][0] == pytest.approx(out[light.key][0], abs=1e-3)
+
+
 def test_shape_and_cohesion_effects_reach_the_stacking_scene():
     from engine.dem.templates import template_from_spec
     from engine.scenes.bench import stacking_overrides

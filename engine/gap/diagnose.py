@@ -179,6 +179,20 @@ def _replicates(settings: DiagnosisSettings, o: Observation) -> int:
     return n
 
 
+# conditions that load the same specimen differently rather than make another one: a slide
+# under load is the same glued group put down at the same headings, weighted, as a lab would
+# do it. The two share their seeds (common random numbers), so what differs between them is
+# the load alone; a group that rocks at one heading rocks under both.
+SAME_SPECIMEN_CONDITIONS = frozenset({"load"})
+
+
+def _seed_key(o: Observation) -> str:
+    """The name an observation's seeds are drawn from: its key less the conditions that only
+    load the same specimen differently."""
+    return observation_key(o.observable, {k: v for k, v in o.conditions.items()
+                                          if k not in SAME_SPECIMEN_CONDITIONS})
+
+
 def _run_task(task: tuple) -> Any:
     """One unit of an evaluation, run here or in a pool process: a bench test over its
     replicates, or one seed of the stacking scene (its minutes are the ones worth sharing)."""
@@ -220,7 +234,7 @@ def evaluate(model: BenchModel, observations: Sequence[Observation],
             owners += [o] * n
         else:
             tasks.append(("bench", model, o.observable, dict(o.conditions), n,
-                          seeded(seed, o.key)))
+                          seeded(seed, _seed_key(o))))
             owners.append(o)
     # the long units first, so that the last to finish is a short one
     order = sorted(range(len(tasks)), key=lambda t: tasks[t][0] != "stacking")
