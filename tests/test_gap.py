@@ -287,6 +287,36 @@ def test_a_model_without_an_unmodelled_effect_reads_a_held_out_chi_square_of_its
     assert np.mean(chi2) == pytest.approx(1.0, abs=0.1)
 
 
+def test_a_switch_under_the_noise_is_never_verified_nor_named(monkeypatch):
+    """A switch's reference magnitude is all of it: if its signature is under the noise when
+    on, no magnitude makes it identifiable, and a noisy simulation of it must not be named
+    for landing near the lab. Stand-in: the angle reads 40 deg (sd 0.5), the lab 30 (a gap at
+    p ~ 0); the flush fill reads 39.8 with sd 6, so verified it would 'explain' the gap by
+    its own scatter (z -1.6 against -18); the lever (30 deg) is left out of the request."""
+    import engine.gap.diagnose as dg
+
+    def flush(m):
+        return (m.stacking.get("overrides") or {}).get("fill_protocol") == "flush"
+
+    def evaluate(model, observations, settings, seed, only=None):
+        e = model.resolved_parameters()["nut-steel.restitution"]
+        return {o.key: ((39.8, 6.0) if flush(model) else (40.0, 0.5))
+                if o.observable == "stacking.angle" else (0.8 * e, 0.003)
+                for o in observations if only is None or o.observable in only}
+
+    monkeypatch.setattr(dg, "evaluate", evaluate)
+    e = STUDY_MEASURED["nut-steel.restitution"]
+    obs = [Observation("drop.restitution", {"plate": "steel"}, 0.8 * e, 0.022, 20),
+           Observation("stacking.angle", {"preset": "quick"}, 30.0, 0.535, 20)]
+    report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)),
+                         DiagnosisSettings(effects=["fill_protocol"], mc_draws=20))
+    assert report["which"]["baseline_p"] < 1e-6
+    (fill,) = report["which"]["candidates"]
+    assert fill["reaches_held_out"] and not fill["identifiable"]
+    assert "verified" not in fill
+    assert report["which"]["best"] is None
+
+
 def test_a_baseline_consistent_with_noise_simulates_no_candidate(monkeypatch):
     """The verdict names an effect only where the baseline's held-out chi-square has p below
     ``name_p`` (0.01): above it no candidate could be named, so none is simulated. Stand-in

@@ -464,14 +464,18 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
             & (shift[ih] > 3.0 * shift_se[ih])))
         candidates.append(cand)
     # identifiable candidates first, then any other that moves a held-out observable at all
-    # (a signature under the noise at the reference magnitude may still fit a larger gap)
+    # (a signature under the noise at the reference magnitude may still fit a larger gap;
+    # not a switch's, whose reference is all of it: one under the noise on is never
+    # verified, since a noisy simulation of it can land near the lab by chance and be
+    # named, as the flush fill once was in a lever case, seed 7)
     candidates.sort(key=lambda c: (not c["identifiable"], not c["reaches_held_out"],
                                    c["loo_rms"]))
 
     # ---- 3. full re-calibration of the leading candidates
     verified = []
     pool = [c for c in candidates if c["identifiable"]][: settings.n_verify]
-    pool += sorted([c for c in candidates if c["reaches_held_out"] and c not in pool],
+    pool += sorted([c for c in candidates if c["reaches_held_out"] and c not in pool
+                    and not EFFECTS[c["effect"]].categorical],
                    key=lambda c: c["loo_rms"])[: max(0, settings.n_verify + 1 - len(pool))]
     # leave-one-out cannot see an effect whose signature lies in one held-out observable
     # alone (with it left out, nothing fits the magnitude), so the N_EVIDENCE identifiable
