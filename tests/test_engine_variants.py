@@ -199,6 +199,19 @@ def test_coulomb_spring_holds_below_and_slides_above_friction_angle():
 # ----------------------------------------------------------------------------- cohesion
 
 
+def _cohesive_overlap(hertz: float, k_coh: float, radius: float, load: float) -> float:
+    """The overlap d where hertz d^1.5 - k pi R d = load (sJKR at rest; one root > 0), by
+    bisection."""
+    lo, hi = 0.0, 1e-3
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if hertz * mid**1.5 - k_coh * math.pi * radius * mid - load > 0.0:
+            hi = mid
+        else:
+            lo = mid
+    return 0.5 * (lo + hi)
+
+
 def test_sjkr_resting_sphere_sinks_to_the_cohesive_equilibrium():
     # at rest on a plate: 4/3 E* sqrt(R) d^1.5 - k pi R d = m g (sJKR), against m g alone
     # without cohesion. Heavy damping (e = 0.1) settles it in a few normal oscillations; the
@@ -210,14 +223,7 @@ def test_sjkr_resting_sphere_sinks_to_the_cohesive_equilibrium():
     hertz = 4.0 / 3.0 * e_star * math.sqrt(radius)
 
     def equilibrium(k_coh: float) -> float:
-        lo, hi = 0.0, 1e-3  # bisection: f(d) = hertz d^1.5 - k pi R d - m g has one root > 0
-        for _ in range(200):
-            mid = 0.5 * (lo + hi)
-            if hertz * mid**1.5 - k_coh * math.pi * radius * mid - m * G > 0.0:
-                hi = mid
-            else:
-                lo = mid
-        return 0.5 * (lo + hi)
+        return _cohesive_overlap(hertz, k_coh, radius, m * G)
 
     sunk = {}
     for cohesion in ("off", "sjkr"):
@@ -249,12 +255,7 @@ def test_sjkr_attraction_raises_the_friction_cap_and_sjkr_net_not():
 
     def attraction(angle_deg: float) -> float:
         load = m * G * math.cos(math.radians(angle_deg)) / 4.0
-        lo, hi = 0.0, 1e-3  # hertz d^1.5 - k pi R d = load has one root > 0
-        for _ in range(200):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (lo, mid) if hertz * mid**1.5 - k * math.pi * radius * mid > load \
-                else (mid, hi)
-        return k * math.pi * radius * 0.5 * (lo + hi)
+        return k * math.pi * radius * _cohesive_overlap(hertz, k, radius, load)
 
     boost = 4.0 * attraction(26.6) / (m * G * math.cos(math.radians(26.6)))
     assert 0.1 < boost < 0.3  # the attraction is a sizeable part of the load

@@ -35,6 +35,9 @@ from engine.scenes.bench import BenchModel, seeded
 
 __all__ = ["SUITES", "run_benchmark", "synthesise", "Case", "table_markdown"]
 
+# not in the study: the steel slide with a weight 20 times the group's (160 g) on it, which
+# Coulomb friction ignores and cohesion does not (docs/gap.md, "Cohesion")
+_LOADED_SLIDE = ("slide.tan_tilt", {"plate": "steel", "load": 20.0}, 0.028)
 # observation suites: (observable, conditions, lab sd). sds are the study's for each test
 # (section 2); extra conditions of a test take that test's sd.
 SUITES: dict[str, tuple[tuple[str, dict, float], ...]] = {
@@ -45,9 +48,7 @@ SUITES: dict[str, tuple[tuple[str, dict, float], ...]] = {
         ("roll.tan_tilt", {"plate": "steel", "laid": "thickness"}, 0.045),
         ("roll.tan_tilt", {"plate": "steel", "laid": "width"}, 0.045),
         ("drop.restitution", {"plate": "steel", "height_m": 0.05}, 0.022),
-        # not in the study: the steel slide with a weight 20 times the group's (160 g) on it, which
-        # Coulomb friction ignores and cohesion does not (docs/gap.md, "Cohesion")
-        ("slide.tan_tilt", {"plate": "steel", "load": 20.0}, 0.028),
+        _LOADED_SLIDE,
     ),
     # the smallest useful suite (tests): the nut rolled on steel laid flat and on its edge,
     # and the drop on steel
@@ -66,9 +67,7 @@ SUITES: dict[str, tuple[tuple[str, dict, float], ...]] = {
         ("roll.tan_tilt", {"plate": "nut", "laid": "thickness"}, 0.061),
         ("roll.tan_tilt", {"plate": "steel", "laid": "width"}, 0.045),
         ("drop.restitution", {"plate": "steel", "height_m": 0.05}, 0.022),
-        # not in the study: the steel slide with a weight 20 times the group's (160 g) on it, which
-        # Coulomb friction ignores and cohesion does not (docs/gap.md, "Cohesion")
-        ("slide.tan_tilt", {"plate": "steel", "load": 20.0}, 0.028),
+        _LOADED_SLIDE,
     ),
     # the bench suite plus the stacking angle (quick preset): minutes per evaluation
     "bench+stacking": (),
