@@ -124,6 +124,29 @@ def test_nut_laid_flat_rolls_on_its_waist_at_mu_r():
     assert 0.459 < r.values[0] < 0.468
 
 
+@pytest.mark.parametrize(("model", "lever_mm"), [
+    ({"rolling": "type_a", "rolling_lever": "com"}, 12.4),  # the tip contact's COM distance
+    ({"rolling": "type_a", "rolling_lever": "element"}, 4.0),  # the tip sphere's radius
+    ({"rolling": "epsd"}, 4.0),  # type C's limit: mu_r R* F_n, R* the tip sphere's radius
+])
+def test_a_nut_stood_on_its_end_tips_at_the_tilt_its_lever_predicts(model, lever_mm):
+    # stood on its 4 mm tip sphere, whose contact lies 8.4 + 4 = 12.4 mm below the centre of
+    # mass: the friction that holds the nut on the slope has a moment about the centre of
+    # 12.4 mm x F, and the rolling moment holds it up to mu_r N L, so it tips over at
+    # tan = mu_r L / 12.4 mm (docs/gap.md, "A nut stood on its end"): mu_r under the
+    # centre-of-mass lever, a third of it when the lever is the tip sphere's radius.
+    # mu_s 0.58 > mu_r, so it cannot slide first. Tolerance as for the sphere: the tilt
+    # overshoots by the ramp's resolution (+0.003 measured), never undershoots.
+    mu_r = 0.46
+    m = BenchModel(parameters={**STUDY_MEASURED, "nut-steel.rolling_friction": mu_r},
+                   model=model)
+    r = roll_test(m, "steel", n=2, seed=0, laid="length")
+    assert r.conditions == {"plate": "steel", "laid": "length"}
+    assert r.extra["modes"] == ["rolled", "rolled"]
+    expected = rolling_onset_tan(mu_r, lever_mm * 1e-3, 12.4e-3)
+    assert expected - 0.001 < min(r.values) and max(r.values) < expected + 0.006
+
+
 def test_bulk_density_of_a_small_filled_tube():
     model = BenchModel(parameters=STUDY_MEASURED, protocol={"bulk_height_mm": 40.0})
     r = bulk_density_test(model, n=1, seed=1)

@@ -339,3 +339,33 @@ def test_a_baseline_consistent_with_noise_simulates_no_candidate(monkeypatch):
     assert lever["identifiable"] and "verified" not in lever
     # as given, one sensitivity (e nut-steel), the re-calibrated baseline, the signature
     assert len(calls) == 4
+
+
+@pytest.mark.parametrize(("type_c_angle", "told_apart"), [(30.0, False), (22.0, True)])
+def test_two_effects_that_explain_the_gap_alike_are_reported_as_not_told_apart(
+        monkeypatch, type_c_angle, told_apart):
+    """A nut stood on its end reads the lever and type C alike (docs/gap.md): where two
+    candidates explain the gap within the bar one must clear to be named over the baseline
+    (chi2 9), the verdict names the better and says the observations do not tell it from the
+    other. Stand-in simulator: the angle reads 40 deg, 30 with the element lever, and
+    ``type_c_angle`` with type C; the lab reads 30 (sd 0.5 on each side)."""
+    import engine.gap.diagnose as dg
+
+    def angle(m):
+        if m.model.get("rolling") == "epsd":
+            return type_c_angle
+        return 30.0 if m.model.get("rolling_lever") == "element" else 40.0
+
+    monkeypatch.setattr(dg, "evaluate", stand_in_evaluate(angle, angle_sd=0.5))
+    e = STUDY_MEASURED["nut-steel.restitution"]
+    obs = [Observation("drop.restitution", {"plate": "steel"}, 0.8 * e, 0.022, 20),
+           Observation("stacking.angle", {"preset": "quick"}, 30.0, 0.535, 20)]
+    report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)),
+                         DiagnosisSettings(effects=["lever", "rolling_form"], mc_draws=20))
+    assert report["which"]["best"] == "lever"
+    if told_apart:
+        assert report["which"]["not_told_apart"] == []
+        assert "not told apart" not in report["which"]["verdict"]
+    else:
+        assert report["which"]["not_told_apart"] == ["rolling_form"]
+        assert "not told apart from rolling_form" in report["which"]["verdict"]

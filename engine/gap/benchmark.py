@@ -38,6 +38,10 @@ __all__ = ["SUITES", "run_benchmark", "synthesise", "Case", "table_markdown"]
 # not in the study: the steel slide with a weight 20 times the group's (160 g) on it, which
 # Coulomb friction ignores and cohesion does not (docs/gap.md, "Cohesion")
 _LOADED_SLIDE = ("slide.tan_tilt", {"plate": "steel", "load": 20.0}, 0.028)
+# not in the study: a nut stood on its end, which tips at tan = mu_r under the centre-of-mass
+# lever and at about a third of it when the lever is the tip sphere's radius (docs/gap.md,
+# "A nut stood on its end"); it takes the roll test's sd
+_STANDING_ROLL = ("roll.tan_tilt", {"plate": "steel", "laid": "length"}, 0.045)
 # observation suites: (observable, conditions, lab sd). sds are the study's for each test
 # (section 2); extra conditions of a test take that test's sd.
 SUITES: dict[str, tuple[tuple[str, dict, float], ...]] = {
@@ -49,6 +53,7 @@ SUITES: dict[str, tuple[tuple[str, dict, float], ...]] = {
         ("roll.tan_tilt", {"plate": "steel", "laid": "width"}, 0.045),
         ("drop.restitution", {"plate": "steel", "height_m": 0.05}, 0.022),
         _LOADED_SLIDE,
+        _STANDING_ROLL,
     ),
     # the smallest useful suite (tests): the nut rolled on steel laid flat and on its edge,
     # and the drop on steel
@@ -68,6 +73,7 @@ SUITES: dict[str, tuple[tuple[str, dict, float], ...]] = {
         ("roll.tan_tilt", {"plate": "steel", "laid": "width"}, 0.045),
         ("drop.restitution", {"plate": "steel", "height_m": 0.05}, 0.022),
         _LOADED_SLIDE,
+        _STANDING_ROLL,
     ),
     # the bench suite plus the stacking angle (quick preset): minutes per evaluation
     "bench+stacking": (),
@@ -128,6 +134,7 @@ def synthesise(case: Case, suite: str, settings: DiagnosisSettings,
     reps = {k: v * replicates_scale for k, v in settings.replicates.items()}
     truth_settings = DiagnosisSettings(replicates=reps,
                                        nut_plate_replicates=settings.nut_plate_replicates * 2,
+                                       standing_replicates=settings.standing_replicates * 2,
                                        jobs=settings.jobs)
     sim = evaluate(true_model, obs, truth_settings, seed=case.seed + 7919)
     rng = np.random.default_rng(seeded(case.seed, "lab noise"))
@@ -182,6 +189,7 @@ def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",
         rows.append({
             "case": i, "effect": truth or "none", "magnitude": case.magnitude,
             "named": named or "none", "correct": bool(correct),
+            "not_told_apart": list(report["which"].get("not_told_apart", [])),
             "magnitude_recovered": mag,
             "held_out_rms_before": before, "held_out_rms_after": after,
             "shrinkage": (after / before) if before and before > 0 else math.nan,

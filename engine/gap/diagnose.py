@@ -140,10 +140,16 @@ class DiagnosisSettings:
     # stacking seeds: an even count, because each seed is one task and two processes run the
     # fourth while the third would run alone (on 2 CPUs an evaluation took 39.5-44.2 s with 3
     # seeds and 39.7-42.8 s with 4; docs/gap.md section 4)
+    # slide: 8 headings, since under the element lever or type C a group whose row lies
+    # across the slope rocks at tan ~ mu_r where other headings slide at mu_s (a mixture one
+    # heading cannot show; 0.12 s a heading)
     replicates: Mapping[str, int] = field(default_factory=lambda: {
-        "drop.restitution": 24, "slide.tan_tilt": 1, "roll.tan_tilt": 1, "bulk.density": 1,
+        "drop.restitution": 24, "slide.tan_tilt": 8, "roll.tan_tilt": 1, "bulk.density": 1,
         "stacking.angle": 4})
     nut_plate_replicates: int = 4  # bumpy plates scatter: more replicates there
+    # a nut stood on its end has no preferred heading, and a flattened nut's tip pair tips
+    # at a tilt that depends on it (sd 0.022 in tan): more replicates there as well
+    standing_replicates: int = 4
     # floor of the simulation's standard error per observable (deterministic tests return
     # identical replicates; the floor stands for what the replicates cannot show)
     sim_se_floor: Mapping[str, float] = field(default_factory=lambda: {
@@ -176,6 +182,8 @@ def _replicates(settings: DiagnosisSettings, o: Observation) -> int:
     n = int(settings.replicates.get(o.observable, 2))
     if o.conditions.get("plate") == "nut" and o.observable != "drop.restitution":
         n = max(n, settings.nut_plate_replicates)
+    if o.observable == "roll.tan_tilt" and o.conditions.get("laid") == "length":
+        n = max(n, settings.standing_replicates)
     return n
 
 
@@ -582,7 +590,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         n_steps[0] -= 2 * refine_budget(cand) - (done[0] - ticks_before)
 
     base_rms = rms(z0[ih])
-    verdict, best = "no unmodelled effect detected", None
+    verdict, best, rivals = "no unmodelled effect detected", None, []
     ranked = sorted(verified, key=lambda c: c["verified"]["held_out_rms"])
     if n_h == 0:
         verdict = "no held-out observables: nothing to attribute"
@@ -599,6 +607,16 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
             unit = EFFECTS[top["effect"]].unit
             verdict = (f"{top['effect']} at magnitude {top['magnitude']:.3g} ({unit}): "
                        f"held-out RMS {base_rms:.2f} -> {top['verified']['held_out_rms']:.2f}")
+            # the others that explain the gap as well, within the bar one effect must clear
+            # to be named over the baseline: these observations do not tell them apart
+            chi2_top = n_h * top["verified"]["held_out_rms"] ** 2
+            rivals = [c["effect"] for c in ranked[1:]
+                      if n_h * c["verified"]["held_out_rms"] ** 2 - chi2_top
+                      <= settings.detect_chi2 and chi2_base - n_h * c["verified"][
+                          "held_out_rms"] ** 2 > settings.detect_chi2]
+            if rivals:
+                verdict += (f"; not told apart from {', '.join(rivals)} (verified held-out "
+                            f"chi2 within {settings.detect_chi2:g})")
         else:
             verdict = ("no unmodelled effect detected among the candidates: the gap "
                        f"(held-out RMS {base_rms:.2f}, p {p_base:.2g}) is not explained by any "
@@ -613,6 +631,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         "model": model.to_dict(),
         "where": where,
         "which": {"verdict": verdict, "best": best["effect"] if best else None,
+                  "not_told_apart": rivals if best else [],
                   "magnitude": best["magnitude"] if best else None,
                   "baseline_held_out_chi2": chi2_base, "baseline_p": p_base,
                   "candidates": candidates},

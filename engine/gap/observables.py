@@ -79,8 +79,9 @@ OBSERVABLES: dict[str, ObservableSpec] = {s.name: s for s in (
                                                      "its own weight (default 0)"))),
     ObservableSpec("roll.tan_tilt", "", 0.0, math.tan(math.radians(80.0)),
                    "tangent of the plate tilt at which a nut rolls (a tilt of 0 to 80 deg)",
-                   (PLATE, ConditionSpec("laid", choices=("thickness", "width"),
-                                         description="the axis the nut rolls about"))),
+                   (PLATE, ConditionSpec("laid", choices=("thickness", "width", "length"),
+                                         description="how the nut lies: on its side, on its "
+                                                     "edge, or stood on its end (tips over)"))),
     ObservableSpec("bulk.density", "kg/m3", 1.0, 20000.0,
                    "bulk density of poured nuts in a measuring cup"),
     ObservableSpec("stacking.angle", "deg", 0.0, 90.0,

@@ -718,32 +718,50 @@ def slide_test(model: BenchModel, plate: str = "steel", n: int = 5, seed: int = 
                        extra={"modes": modes, "attempts": n})
 
 
+ROLL_LAID = ("thickness", "width", "length")  # on its side, on its edge, stood on its end
+
+
 def roll_test(model: BenchModel, plate: str = "steel", n: int = 5, seed: int = 0,
               laid: str = "thickness") -> BenchResult:
     """The lab's "dynamic friction": one nut laid on the tilting plate with its long axis across
     the slope, resting on its flat side (``laid="thickness"``: thickness vertical, it rolls
-    over its thickness) or on its edge (``"width"``); the plate is raised until the nut moves;
-    the observable is tan(tilt at the start of motion), with the mode (rolled or slid).
+    over its thickness) or on its edge (``"width"``); or stood on one end, long axis along the
+    plate's normal (``"length"``: a test the lab did not make); the plate is raised until the
+    nut moves; the observable is tan(tilt at the start of motion), with the mode (rolled or
+    slid; a standing nut that tips over reads "rolled").
+
+    Laid on its side the nut rests on its waist sphere, which sits on the centre of mass, so
+    every rolling lever reads the same tan = mu_r there. Stood on its end it rests on the tip
+    sphere, whose contact lies the clump's half length from the centre of mass: it tips when
+    tan(tilt) > mu_r L / (half length), with L the rolling model's lever (docs/gap.md,
+    "A nut stood on its end"), so this test reads the lever arm itself.
 
     Replicates: heading misaligned uniformly within +-5 deg of across-the-slope (a hand-laid
-    nut), and on the nut plate a random spot, dropped 1 mm and settled first.
+    nut; a standing nut's heading uniform over a half turn), and on the nut plate a random
+    spot, dropped 1 mm and settled first.
     """
     if plate not in ("steel", "nut"):
         raise ParameterError("plate", "allowed: steel, nut")
-    if laid not in ("thickness", "width"):
-        raise ParameterError("laid", "allowed: thickness, width")
+    if laid not in ROLL_LAID:
+        raise ParameterError("laid", "allowed: " + ", ".join(ROLL_LAID))
     rng = np.random.default_rng(seed)
     base = model.template()
     values, modes = [], []
-    # long axis (body x) across the slope = along y: yaw 90 deg; on its edge: roll 90 deg first
+    # long axis (body x) across the slope = along y: yaw 90 deg; on its edge: roll 90 deg first;
+    # stood on its end: body x turned onto the plate's normal (a quarter turn about y)
     q_base = _yaw(math.pi / 2)
     if laid == "width":
         q_base = _quat_mul(q_base, np.array([math.cos(math.pi / 4), math.sin(math.pi / 4), 0, 0]))
+    elif laid == "length":
+        q_base = np.array([math.cos(math.pi / 4), 0.0, -math.sin(math.pi / 4), 0.0])
     for _ in range(n):
         nut = _draw_nut(model, rng)
         sim = _simulation(model, min(float(nut.sphere_radius.min()),
                                      float(base.sphere_radius.min())))
-        q = _quat_mul(_yaw(math.radians(float(rng.uniform(-5.0, 5.0)))), q_base)
+        if laid == "length":
+            q = _quat_mul(_yaw(float(rng.uniform(0.0, math.pi))), q_base)
+        else:
+            q = _quat_mul(_yaw(math.radians(float(rng.uniform(-5.0, 5.0)))), q_base)
         if plate == "steel":
             sim.add_plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), "steel")
             body = _place_on_plate(sim, nut, q, 0.0, model=model)
@@ -769,6 +787,9 @@ def rolling_onset_tan(mu_r: float, lever: float, radius: float) -> float:
     rolling moment, at most mu_r N L with N = m g cos(theta). Rolling starts when
     m g sin(theta) R > mu_r m g cos(theta) L, i.e. tan(theta) > mu_r L / R (sliding first if
     that exceeds mu_s). For a sphere on a plate L = R for every lever choice, so tan = mu_r.
+    The same balance holds for any body whose contact lies ``radius`` straight below its
+    centre of mass: a nut stood on its end (``radius`` its half length, L = the half length
+    under the centre-of-mass lever and the tip sphere's radius under the element lever).
     """
     return mu_r * lever / radius
 
