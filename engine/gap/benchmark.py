@@ -189,7 +189,7 @@ def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",
         rows.append({
             "case": i, "effect": truth or "none", "magnitude": case.magnitude,
             "named": named or "none", "correct": bool(correct),
-            "not_told_apart": list(report["which"].get("not_told_apart", [])),
+            "not_told_apart": list(report["which"]["not_told_apart"]),
             "magnitude_recovered": mag,
             "held_out_rms_before": before, "held_out_rms_after": after,
             "shrinkage": (after / before) if before and before > 0 else math.nan,

@@ -592,6 +592,10 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     base_rms = rms(z0[ih])
     verdict, best, rivals = "no unmodelled effect detected", None, []
     ranked = sorted(verified, key=lambda c: c["verified"]["held_out_rms"])
+
+    def chi2_verified(c: dict) -> float:
+        return n_h * c["verified"]["held_out_rms"] ** 2
+
     if n_h == 0:
         verdict = "no held-out observables: nothing to attribute"
     elif p_base > settings.name_p:
@@ -600,7 +604,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                    f"p {p_base:.2g})")
     elif ranked:
         top = ranked[0]
-        gain = chi2_base - n_h * top["verified"]["held_out_rms"] ** 2
+        gain = chi2_base - chi2_verified(top)
         if gain > settings.detect_chi2 and top["verified"]["held_out_rms"] < base_rms - \
                 2.0 * top["loo_rms_sd"]:
             best = top
@@ -609,11 +613,9 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                        f"held-out RMS {base_rms:.2f} -> {top['verified']['held_out_rms']:.2f}")
             # the others that explain the gap as well, within the bar one effect must clear
             # to be named over the baseline: these observations do not tell them apart
-            chi2_top = n_h * top["verified"]["held_out_rms"] ** 2
             rivals = [c["effect"] for c in ranked[1:]
-                      if n_h * c["verified"]["held_out_rms"] ** 2 - chi2_top
-                      <= settings.detect_chi2 and chi2_base - n_h * c["verified"][
-                          "held_out_rms"] ** 2 > settings.detect_chi2]
+                      if chi2_verified(c) - chi2_verified(top) <= settings.detect_chi2
+                      and chi2_base - chi2_verified(c) > settings.detect_chi2]
             if rivals:
                 verdict += (f"; not told apart from {', '.join(rivals)} (verified held-out "
                             f"chi2 within {settings.detect_chi2:g})")
@@ -631,7 +633,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         "model": model.to_dict(),
         "where": where,
         "which": {"verdict": verdict, "best": best["effect"] if best else None,
-                  "not_told_apart": rivals if best else [],
+                  "not_told_apart": rivals,
                   "magnitude": best["magnitude"] if best else None,
                   "baseline_held_out_chi2": chi2_base, "baseline_p": p_base,
                   "candidates": candidates},
