@@ -123,6 +123,30 @@ def test_tiny_blind_benchmark_finds_the_flattening_and_blames_nothing_without_it
     assert flat["held_out_rms_after"] <= 0.5 * flat["held_out_rms_before"]
 
 
+def test_a_case_run_alone_is_drawn_as_in_the_whole_run(monkeypatch):
+    """--only-cases: the skipped cases are drawn all the same, so case 3 run alone has the
+    effect, magnitude, parameters and seeds it has in a run of every case (stand-in
+    synthesis and diagnosis: what is compared is the draw)."""
+    import engine.gap.benchmark as bm
+
+    def drawn(only):  # type: ignore[no-untyped-def]
+        seen = []
+        monkeypatch.setattr(bm, "synthesise", lambda case, suite, settings: seen.append(case))
+        monkeypatch.setattr(bm, "diagnose", lambda obs, model, settings, progress=None: {
+            "which": {"best": None, "magnitude": None, "not_told_apart": [], "verdict": "",
+                      "candidates": []},
+            "how_far": {"held_out_rms_before": 1.0, "held_out_rms_after": 1.0}})
+        result = run_benchmark(n_cases=5, seed=6, suite="steel", only_cases=only)
+        return seen, result
+
+    every, _ = drawn(None)
+    alone, result = drawn([3])
+    assert alone == [every[3]] and result["cases_done"] == 1
+    assert [r["case"] for r in result["cases"]] == [3]
+    with pytest.raises(ValueError, match="only_cases"):
+        run_benchmark(n_cases=5, seed=6, suite="steel", only_cases=[5])
+
+
 def test_an_evaluation_in_two_processes_is_the_one_in_one():
     # every bench test and every stacking seed carries its own seed, so where it runs cannot
     # change what it returns: the same means and standard errors, to the bit

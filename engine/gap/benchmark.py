@@ -150,15 +150,21 @@ def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",
                   settings: DiagnosisSettings | None = None,
                   progress: Callable[[str, float], None] | None = None,
                   jobs: int = 1,
-                  checkpoint: Callable[[dict], None] | None = None) -> dict:
+                  checkpoint: Callable[[dict], None] | None = None,
+                  only_cases: Sequence[int] | None = None) -> dict:
     """Run ``n_cases`` blind cases; the effects (plus "none") are dealt in a seeded random
     order so that the first len(effects) + 1 cases cover each once.
+
+    ``only_cases`` runs those case numbers alone (each below ``n_cases``), drawn as in the
+    whole run: the other cases are drawn and skipped, so a case reads the same either way.
 
     ``progress(what, fraction)`` follows every step of every case's diagnosis;
     ``checkpoint(result)`` gets the result of the cases done so far after each case (a case
     takes minutes, so a stopped run keeps what it finished)."""
     if suite not in SUITES:
         raise ValueError(f"unknown suite {suite!r}; known: {', '.join(SUITES)}")
+    if only_cases is not None and not all(0 <= k < n_cases for k in only_cases):
+        raise ValueError(f"only_cases must lie in [0, {n_cases - 1}]")
     rng = np.random.default_rng(seeded(seed, "benchmark"))
     pool: list[str | None] = [None, *(effects if effects is not None else list(EFFECTS))]
     order = [pool[k] for k in rng.permutation(len(pool))]
@@ -172,6 +178,8 @@ def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",
     t0 = time.perf_counter()
     for i in range(n_cases):
         case = _draw_case(i, seed, order[i % len(order)], rng, scatter, calibrated)
+        if only_cases is not None and i not in only_cases:
+            continue
         w0 = time.perf_counter()
         observations = synthesise(case, suite, settings)
         # the diagnosis gets the observations and the nominal model, nothing of the case
@@ -229,6 +237,6 @@ def table_markdown(result: dict) -> str:
                      f"{'yes' if r['correct'] else 'no'} | {mag} | "
                      f"{r['held_out_rms_before']:.2f} -> {r['held_out_rms_after']:.2f} | "
                      f"{r['wall_s']:.0f} |")
-    lines.append(f"\ntop-1 correct: {result['top1_correct']} of {result['n_cases']} "
+    lines.append(f"\ntop-1 correct: {result['top1_correct']} of {result['cases_done']} "
                  f"(suite `{result['suite']}`, seed {result['seed']})")
     return "\n".join(lines)

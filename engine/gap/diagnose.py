@@ -523,16 +523,22 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     # observables answer the parameters: a rattling kernel caps a drop's rebound however
     # elastic the shell), then the same fit (parameters on the calibration observables,
     # magnitude on the held-out ones) solved in that local model and simulated; a step is
-    # kept while the held-out error falls, and taken only while the candidate's held-out
-    # residuals are not yet consistent with noise
+    # kept while the held-out error falls, and taken only while no verified model's held-out
+    # residuals are yet consistent with noise: a model that fits them to within noise
+    # (chi-square p > 0.05) would only be fitted to noise, and once one does, refining its
+    # rivals could only fit them to noise too (in seed 6's cohesion case, cohesion verified
+    # at p 0.085 and four refinement rounds of two rivals took 500 s of its 1427 s)
+    def fits_within_noise(c: dict) -> bool:
+        return _chi2_sf(n_h * c["verified"]["held_out_rms"] ** 2, n_h) > 0.05
+
+    # the best verified first, so that a rival is not refined once the best fits
+    verified.sort(key=lambda c: c["verified"]["held_out_rms"])
     for cand in verified if params else []:
         eff = EFFECTS[cand["effect"]]
         ticks_before = done[0]
         for _ in range(refine_budget(cand)):
             a = cand["magnitude"]
-            # only a model that fails its held-out observations is refined: one that already
-            # fits them to within noise (chi-square p > 0.05) would only be fitted to noise
-            if a <= 0 or _chi2_sf(n_h * cand["verified"]["held_out_rms"] ** 2, n_h) > 0.05:
+            if a <= 0 or any(fits_within_noise(c) for c in verified):
                 break
             theta = cand["verified"]["parameters"]
             th = np.array([theta[p] for p in params])

@@ -55,6 +55,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "evaluation's simulations run in (default: the CPUs, at most 8)")
     p.add_argument("--stacking-seeds", type=int, default=None, help="seeds per stacking "
                    "evaluation (default 4; the synthetic lab data take twice as many)")
+    p.add_argument("--only-cases", default=None, help="comma-separated case numbers to run "
+                   "alone, each drawn as in the whole run of --cases (e.g. 4,10)")
     p.add_argument("--out", help="write the benchmark JSON here")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_benchmark)
@@ -186,6 +188,16 @@ def _benchmark(args: argparse.Namespace) -> int:
     if not _jobs_ok(args, "benchmark"):
         return 2
     effects = args.effects.split(",") if args.effects else None
+    only = None
+    if args.only_cases:
+        try:
+            only = sorted({int(k) for k in args.only_cases.split(",")})
+        except ValueError:
+            only = [-1]
+        if not all(0 <= k < args.cases for k in only):
+            print(f"demcal gap benchmark: error: --only-cases: integers in [0, {args.cases - 1}]"
+                  " (below --cases), comma-separated", file=sys.stderr)
+            return 2
     settings = None
     if args.stacking_seeds is not None:
         if not 1 <= args.stacking_seeds <= 50:
@@ -204,7 +216,7 @@ def _benchmark(args: argparse.Namespace) -> int:
 
     result = run_benchmark(args.cases, args.seed, args.suite, effects=effects,
                            settings=settings, progress=_progress(args.quiet), jobs=args.jobs,
-                           checkpoint=save)
+                           checkpoint=save, only_cases=only)
     save(result)
     print(table_markdown(result))
     return 0
