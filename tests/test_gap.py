@@ -152,17 +152,24 @@ def test_an_evaluation_in_two_processes_is_the_one_in_one():
     # change what it returns: the same means and standard errors, to the bit
     obs = [Observation("drop.restitution", {"plate": "steel"}, 0.3, 0.02, 20),
            Observation("roll.tan_tilt", {"plate": "steel", "laid": "width"}, 0.3, 0.02, 20),
-           Observation("stacking.angle", {"preset": "quick", "n_particles": 40}, 40.0, 0.5, 20)]
+           Observation("stacking.angle", {"preset": "quick", "n_particles": 40}, 40.0, 0.5, 20),
+           Observation("stacking.height", {"preset": "quick", "n_particles": 40}, 40.0, 1, 20)]
     model = BenchModel(parameters=dict(STUDY_MEASURED))
     reps = {"drop.restitution": 4, "roll.tan_tilt": 1, "stacking.angle": 2}
     one = evaluate(model, obs, DiagnosisSettings(replicates=reps, jobs=1), seed=5)
     two = evaluate(model, obs, DiagnosisSettings(replicates=reps, jobs=2), seed=5)
     assert one == two
-    # the stacking seeds are those of one call over both replicates
+    # the stacking seeds are those of one call over both replicates; the height comes from
+    # the angle's runs (as many), and the angle reads the same with the height observed or not
     from engine.scenes.bench import seeded, stacking_observable
     r = stacking_observable(model, n=2, seed=seeded(5, obs[2].key), preset="quick",
                             n_particles=40)
-    assert one[obs[2].key][0] == r.mean
+    h = stacking_observable(model, n=2, seed=seeded(5, obs[2].key), preset="quick",
+                            n_particles=40, observable="stacking.height")
+    assert one[obs[2].key][0] == r.mean and one[obs[3].key][0] == h.mean
+    assert h.unit == "mm" and 10.0 < h.mean < 150.0  # a heap of 40 nuts: one to several layers
+    alone = evaluate(model, obs[:3], DiagnosisSettings(replicates=reps, jobs=1), seed=5)
+    assert alone[obs[2].key] == one[obs[2].key]
 
 
 def test_the_study_request_holds_out_the_lab_angle_on_the_preset_asked_for():
@@ -393,3 +400,30 @@ def test_two_effects_that_explain_the_gap_alike_are_reported_as_not_told_apart(
     else:
         assert report["which"]["not_told_apart"] == ["rolling_form"]
         assert "not told apart from rolling_form" in report["which"]["verdict"]
+
+
+@pytest.mark.parametrize("lab_angle, at_bound", [(44.0, False), (49.0, True)])
+def test_a_magnitude_fitted_at_the_top_of_its_range_is_reported_as_a_lower_limit(
+        monkeypatch, lab_angle, at_bound):
+    """Stand-in simulator: the angle reads 40 deg plus 10 deg per m/s the lift is faster; the
+    lift_speed effect's range ends at +0.5 m/s. A lab angle of 44 is fitted inside it (0.4),
+    one of 49 at its top, and the verdict must then say the effect is at least that large."""
+    import engine.gap.diagnose as dg
+
+    def angle(m):
+        return 40.0 + 10.0 * float(dict(m.stacking.get("added", {}) or {}).get("lift_speed", 0))
+
+    monkeypatch.setattr(dg, "evaluate", stand_in_evaluate(angle, angle_sd=0.2))
+    e = STUDY_MEASURED["nut-steel.restitution"]
+    obs = [Observation("drop.restitution", {"plate": "steel"}, 0.8 * e, 0.022, 20),
+           Observation("stacking.angle", {"preset": "quick"}, lab_angle, 0.535, 20)]
+    report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)),
+                         DiagnosisSettings(effects=["lift_speed"], mc_draws=20))
+    which = report["which"]
+    assert which["best"] == "lift_speed" and which["magnitude_at_bound"] is at_bound
+    if at_bound:
+        assert which["magnitude"] == pytest.approx(0.5)
+        assert "the top of its range" in which["verdict"]
+    else:
+        assert which["magnitude"] == pytest.approx(0.4, abs=0.02)
+        assert "range" not in which["verdict"]

@@ -176,16 +176,18 @@ def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",
                         key=lambda p: (p.startswith("nut-nut"), kinds.index(p.split(".")[1])))
     rows = []
     t0 = time.perf_counter()
+    to_run = list(range(n_cases)) if only_cases is None else sorted(set(only_cases))
     for i in range(n_cases):
         case = _draw_case(i, seed, order[i % len(order)], rng, scatter, calibrated)
-        if only_cases is not None and i not in only_cases:
+        if i not in to_run:
             continue
         w0 = time.perf_counter()
         observations = synthesise(case, suite, settings)
         # the diagnosis gets the observations and the nominal model, nothing of the case
         case_settings = DiagnosisSettings(**{**settings.__dict__, "seed": seeded(seed, "d", i)})
         step = None if progress is None else (
-            lambda what, f, i=i: progress(f"case {i}: {what}", (i + f) / n_cases))
+            lambda what, f, i=i: progress(f"case {i}: {what}",
+                                          (to_run.index(i) + f) / len(to_run)))
         report = diagnose(observations, BenchModel(parameters=dict(STUDY_MEASURED)),
                           case_settings, progress=step)
         named = report["which"]["best"]
@@ -199,6 +201,7 @@ def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",
             "named": named or "none", "correct": bool(correct),
             "not_told_apart": list(report["which"]["not_told_apart"]),
             "magnitude_recovered": mag,
+            "magnitude_at_bound": bool(report["which"].get("magnitude_at_bound", False)),
             "held_out_rms_before": before, "held_out_rms_after": after,
             "shrinkage": (after / before) if before and before > 0 else math.nan,
             "verdict": report["which"]["verdict"], "wall_s": time.perf_counter() - w0,
@@ -215,7 +218,8 @@ def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",
                            for c in report["which"]["candidates"]],
         })
         if progress is not None:
-            progress(f"case {i}: {truth or 'none'} -> {named or 'none'}", (i + 1) / n_cases)
+            progress(f"case {i}: {truth or 'none'} -> {named or 'none'}",
+                     (to_run.index(i) + 1) / len(to_run))
         if checkpoint is not None:
             checkpoint(_result(suite, seed, n_cases, rows, t0))
     return _result(suite, seed, n_cases, rows, t0)
@@ -233,6 +237,8 @@ def table_markdown(result: dict) -> str:
              "before -> after | wall s |", "|---|---|---|---|---|---|---|"]
     for r in result["cases"]:
         mag = "" if r["magnitude_recovered"] is None else f"{r['magnitude_recovered']:.3g}"
+        if mag and r.get("magnitude_at_bound"):
+            mag = ">= " + mag  # fitted at the top of the effect's range
         lines.append(f"| {r['case']} | {r['effect']} ({r['magnitude']:.3g}) | {r['named']} | "
                      f"{'yes' if r['correct'] else 'no'} | {mag} | "
                      f"{r['held_out_rms_before']:.2f} -> {r['held_out_rms_after']:.2f} | "

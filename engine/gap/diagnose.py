@@ -53,9 +53,10 @@ from engine.scenes.bench import (
     BenchModel,
     BenchResult,
     observation_key,
+    STACKING_MEASURES,
     run_observable,
     seeded,
-    stacking_observable,
+    stacking_measures,
 )
 
 __all__ = ["Observation", "DiagnosisSettings", "diagnose", "STUDY_OBSERVATIONS",
@@ -154,7 +155,7 @@ class DiagnosisSettings:
     # identical replicates; the floor stands for what the replicates cannot show)
     sim_se_floor: Mapping[str, float] = field(default_factory=lambda: {
         "drop.restitution": 0.003, "slide.tan_tilt": 0.003, "roll.tan_tilt": 0.003,
-        "bulk.density": 4.0, "stacking.angle": 1.0})
+        "bulk.density": 4.0, "stacking.angle": 1.0, "stacking.height": 1.0})
     effects: Sequence[str] | None = None  # default: every registered effect
     calibrate: Sequence[str] | None = None  # observation keys; default: default_split
     parameters: Sequence[str] | None = None  # contact parameters re-calibrated
@@ -179,7 +180,11 @@ Progress = Callable[[str, float], None]
 
 
 def _replicates(settings: DiagnosisSettings, o: Observation) -> int:
-    n = int(settings.replicates.get(o.observable, 2))
+    # the pile's height comes from the angle's runs: as many as the angle's unless set
+    name = o.observable
+    if name == "stacking.height" and name not in settings.replicates:
+        name = "stacking.angle"
+    n = int(settings.replicates.get(name, 2))
     if o.conditions.get("plate") == "nut" and o.observable != "drop.restitution":
         n = max(n, settings.nut_plate_replicates)
     if o.observable == "roll.tan_tilt" and o.conditions.get("laid") == "length":
@@ -206,7 +211,7 @@ def _run_task(task: tuple) -> Any:
     replicates, or one seed of the stacking scene (its minutes are the ones worth sharing)."""
     kind, model, observable, conditions, n, seed = task
     if kind == "stacking":
-        return stacking_observable(model, n=1, seed=seed, **conditions).values[0]
+        return stacking_measures(model, seed, **conditions)
     return run_observable(model, observable, conditions, n, seed)
 
 
@@ -231,19 +236,24 @@ def evaluate(model: BenchModel, observations: Sequence[Observation],
     With ``settings.jobs`` > 1 the bench tests and the stacking scene's seeds run in that many
     processes; every unit has its own seed, so the result is the same as with one."""
     tasks, owners = [], []
+    # the stacking observables under one set of conditions come from the same runs (one side
+    # view gives the angle and the pile's height), one task per seed: seed + k as in one call,
+    # from the angle's key, so an angle reads the same with the height observed or not
+    stacking: dict[str, list[Observation]] = {}
     for o in observations:
         if only is not None and o.observable not in only:
             continue
-        n = _replicates(settings, o)
-        if o.observable == "stacking.angle":  # one task per seed: seed + k, as in one call
-            s0 = seeded(seed, o.key)
-            tasks += [("stacking", model, o.observable, dict(o.conditions), 1, s0 + k)
-                      for k in range(n)]
-            owners += [o] * n
-        else:
-            tasks.append(("bench", model, o.observable, dict(o.conditions), n,
-                          seeded(seed, _seed_key(o))))
-            owners.append(o)
+        if o.observable in STACKING_MEASURES:
+            stacking.setdefault(observation_key("stacking.angle", o.conditions), []).append(o)
+            continue
+        tasks.append(("bench", model, o.observable, dict(o.conditions), _replicates(settings, o),
+                      seeded(seed, _seed_key(o))))
+        owners.append([o])
+    for key, group in stacking.items():
+        n = max(_replicates(settings, o) for o in group)
+        tasks += [("stacking", model, None, dict(group[0].conditions), 1, seeded(seed, key) + k)
+                  for k in range(n)]
+        owners += [group] * n
     # the long units first, so that the last to finish is a short one
     order = sorted(range(len(tasks)), key=lambda t: tasks[t][0] != "stacking")
     if settings.jobs > 1 and len(tasks) > 1:
@@ -253,12 +263,13 @@ def evaluate(model: BenchModel, observations: Sequence[Observation],
         results = {t: _run_task(tasks[t]) for t in order}
     # a stacking observation's seeds gathered into one result, as one call over them returns
     per_obs: dict[str, BenchResult] = {}
-    for o, r in zip(owners, (results[t] for t in range(len(tasks))), strict=True):
-        if isinstance(r, float):
-            per_obs.setdefault(o.key, BenchResult(o.observable, dict(o.conditions), [])) \
-                .values.append(r)
+    for group, r in zip(owners, (results[t] for t in range(len(tasks))), strict=True):
+        if isinstance(r, dict):
+            for o in group:
+                per_obs.setdefault(o.key, BenchResult(o.observable, dict(o.conditions), [])) \
+                    .values.append(r[o.observable])
         else:
-            per_obs[o.key] = r
+            per_obs[group[0].key] = r
     out = {}
     for key, r in per_obs.items():
         floor = float(settings.sim_se_floor.get(r.observable, 0.003))
@@ -596,7 +607,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         n_steps[0] -= 2 * refine_budget(cand) - (done[0] - ticks_before)
 
     base_rms = rms(z0[ih])
-    verdict, best, rivals = "no unmodelled effect detected", None, []
+    verdict, best, rivals, at_bound = "no unmodelled effect detected", None, [], False
     ranked = sorted(verified, key=lambda c: c["verified"]["held_out_rms"])
 
     def chi2_verified(c: dict) -> float:
@@ -615,7 +626,12 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                 2.0 * top["loo_rms_sd"]:
             best = top
             unit = EFFECTS[top["effect"]].unit
-            verdict = (f"{top['effect']} at magnitude {top['magnitude']:.3g} ({unit}): "
+            # a magnitude fitted at the top of the effect's range says only that it is at
+            # least that large (seed 6's flattening at 1.04 was fitted at the bound, 1.5)
+            hi = EFFECTS[top["effect"]].bounds[1]
+            at_bound = not EFFECTS[top["effect"]].categorical and top["magnitude"] >= hi * 0.999
+            bound = " (the top of its range: at least this much)" if at_bound else ""
+            verdict = (f"{top['effect']} at magnitude {top['magnitude']:.3g} ({unit}){bound}: "
                        f"held-out RMS {base_rms:.2f} -> {top['verified']['held_out_rms']:.2f}")
             # the others that explain the gap as well, within the bar one effect must clear
             # to be named over the baseline: these observations do not tell them apart
@@ -641,6 +657,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         "which": {"verdict": verdict, "best": best["effect"] if best else None,
                   "not_told_apart": rivals,
                   "magnitude": best["magnitude"] if best else None,
+                  "magnitude_at_bound": at_bound,
                   "baseline_held_out_chi2": chi2_base, "baseline_p": p_base,
                   "candidates": candidates},
         "how_far": {

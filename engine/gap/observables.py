@@ -88,8 +88,13 @@ OBSERVABLES: dict[str, ObservableSpec] = {s.name: s for s in (
                    "stacking (repose) angle of the lifted-cylinder test",
                    (ConditionSpec("preset", choices=("paper", "lab", "quick"),
                                   description="the stacking preset"),), open_conditions=True),
+    ObservableSpec("stacking.height", "mm", 0.0, 1000.0,
+                   "height of the pile's top above the plate in the lifted-cylinder test, read "
+                   "off the same side photograph as the angle",
+                   (ConditionSpec("preset", choices=("paper", "lab", "quick"),
+                                  description="the stacking preset"),), open_conditions=True),
 )}
-BENCH_OBSERVABLES = tuple(n for n in OBSERVABLES if n != "stacking.angle")
+BENCH_OBSERVABLES = tuple(n for n in OBSERVABLES if not n.startswith("stacking."))
 """The observables a bench test measures in seconds (the service diagnoses these)."""
 
 

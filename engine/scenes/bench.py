@@ -863,11 +863,12 @@ BENCH_TESTS = {
 def run_observable(model: BenchModel, observable: str, conditions: Mapping[str, Any],
                    n: int, seed: int) -> BenchResult:
     """Run the bench test behind one observable key (``BENCH_TESTS``) under its conditions."""
-    if observable == "stacking.angle":
-        return stacking_observable(model, n=n, seed=seed, **dict(conditions))
+    if observable in STACKING_MEASURES:
+        return stacking_observable(model, n=n, seed=seed, observable=observable,
+                                   **dict(conditions))
     if observable not in BENCH_TESTS:
         raise ParameterError("observable", "unknown; known: "
-                             + ", ".join([*BENCH_TESTS, "stacking.angle"]))
+                             + ", ".join([*BENCH_TESTS, *STACKING_MEASURES]))
     return BENCH_TESTS[observable](model, n=n, seed=seed, **dict(conditions))  # type: ignore
 
 
@@ -899,21 +900,35 @@ def stacking_overrides(model: BenchModel, preset: str = "quick",
     return overrides
 
 
-def stacking_observable(model: BenchModel, n: int = 3, seed: int = 0,
-                        preset: str = "quick", **conditions: Any) -> BenchResult:
-    """The stacking angle (engine.api.run_stacking_angle) over n seeds, under the model's
-    parameters, contact law, clump, size spread, cohesion and stacking settings
-    (``stacking_overrides``)."""
+STACKING_MEASURES = {"stacking.angle": ("angle_deg", "deg"),
+                     "stacking.height": ("pile_height_mm", "mm")}
+"""What one stacking run gives a diagnosis, from the same side view: the flank angle and the
+height of the pile's top above the plate."""
+
+
+def stacking_measures(model: BenchModel, seed: int = 0, preset: str = "quick",
+                      **conditions: Any) -> dict[str, float]:
+    """One stacking run (engine.api.run_stacking_angle) under the model's parameters, contact
+    law, clump, size spread, cohesion and stacking settings (``stacking_overrides``): every
+    observable of ``STACKING_MEASURES`` from it."""
     from engine.api import run_stacking_angle
 
     overrides = stacking_overrides(model, preset, **conditions)
-    values = []
-    for k in range(n):
-        r = run_stacking_angle(dict(model.parameters), preset=preset, seed=seed + k,
-                               model=dict(model.model) or None, overrides=overrides or None)
-        values.append(float(r.angle_deg))
-    return BenchResult(observable="stacking.angle", conditions={"preset": preset, **{
-        k: v for k, v in conditions.items()}}, values=values, unit="deg")
+    r = run_stacking_angle(dict(model.parameters), preset=preset, seed=seed,
+                           model=dict(model.model) or None, overrides=overrides or None)
+    return {name: float(getattr(r, field)) for name, (field, _) in STACKING_MEASURES.items()}
+
+
+def stacking_observable(model: BenchModel, n: int = 3, seed: int = 0,
+                        preset: str = "quick", observable: str = "stacking.angle",
+                        **conditions: Any) -> BenchResult:
+    """One observable of ``STACKING_MEASURES`` (the angle by default) over n seeds
+    (``stacking_measures``)."""
+    values = [stacking_measures(model, seed + k, preset, **conditions)[observable]
+              for k in range(n)]
+    return BenchResult(observable=observable, conditions={"preset": preset, **{
+        k: v for k, v in conditions.items()}}, values=values,
+        unit=STACKING_MEASURES[observable][1])
 
 
 def seeded(seed: int, *names: object) -> int:
