@@ -50,10 +50,10 @@ import numpy as np
 from engine.gap.effects import EFFECTS, Effect
 from engine.params import PARAMETER_SPECS, ParameterError
 from engine.scenes.bench import (
+    STACKING_MEASURES,
     BenchModel,
     BenchResult,
     observation_key,
-    STACKING_MEASURES,
     run_observable,
     seeded,
     stacking_measures,
