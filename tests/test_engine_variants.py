@@ -200,16 +200,12 @@ def test_coulomb_spring_holds_below_and_slides_above_friction_angle():
 
 
 def _cohesive_overlap(hertz: float, k_coh: float, radius: float, load: float) -> float:
-    """The overlap d where hertz d^1.5 - k pi R d = load (sJKR at rest; one root > 0), by
-    bisection."""
-    lo, hi = 0.0, 1e-3
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if hertz * mid**1.5 - k_coh * math.pi * radius * mid - load > 0.0:
-            hi = mid
-        else:
-            lo = mid
-    return 0.5 * (lo + hi)
+    """The overlap d where hertz d^1.5 - k pi R d = load (sJKR at rest; the one root > 0:
+    the left side is -load at d = 0 and rises past it within 1 mm)."""
+    from scipy.optimize import brentq
+
+    return float(brentq(lambda d: hertz * d**1.5 - k_coh * math.pi * radius * d - load,
+                        0.0, 1e-3, xtol=1e-15, rtol=1e-12))
 
 
 def test_sjkr_resting_sphere_sinks_to_the_cohesive_equilibrium():

@@ -427,3 +427,17 @@ def test_a_magnitude_fitted_at_the_top_of_its_range_is_reported_as_a_lower_limit
     else:
         assert which["magnitude"] == pytest.approx(0.4, abs=0.02)
         assert "range" not in which["verdict"]
+
+
+def test_the_edge_table_of_observables_matches_the_scenes():
+    """engine.gap.observables is pure Python (the service checks a request with it before
+    loading the engine), so it repeats what the scenes take: the ways a nut can be laid for
+    the roll test and the stacking observables. They must agree."""
+    from engine.gap.observables import BENCH_OBSERVABLES, OBSERVABLES
+    from engine.scenes.bench import BENCH_TESTS, ROLL_LAID, STACKING_MEASURES
+
+    assert OBSERVABLES["roll.tan_tilt"].condition("laid").choices == ROLL_LAID
+    assert set(OBSERVABLES) == set(BENCH_TESTS) | set(STACKING_MEASURES)
+    assert set(BENCH_OBSERVABLES) == set(BENCH_TESTS)
+    for name, (_, unit) in STACKING_MEASURES.items():
+        assert OBSERVABLES[name].unit == unit
