@@ -168,6 +168,15 @@ def test_an_evaluation_in_two_processes_is_the_one_in_one():
                             n_particles=40, observable="stacking.height")
     assert one[obs[2].key][0] == r.mean and one[obs[3].key][0] == h.mean
     assert h.unit == "mm" and 10.0 < h.mean < 150.0  # a heap of 40 nuts: one to several layers
+    # the mean pile profile of the two runs comes back beside them, the same from one process
+    # or two: highest near the axis, the plate beyond the toe
+    p1, p2 = {}, {}
+    evaluate(model, obs, DiagnosisSettings(replicates=reps, jobs=1), seed=5, profiles=p1)
+    evaluate(model, obs, DiagnosisSettings(replicates=reps, jobs=2), seed=5, profiles=p2)
+    prof = p1[obs[2].key]
+    assert p1 == p2 and prof["n"] == 2 and set(p1) == {obs[2].key}
+    assert max(prof["h_mm"]) > 10.0 and prof["h_mm"][-1] < 0.5 * max(prof["h_mm"])
+    assert np.allclose(np.diff(prof["r_mm"]), 2.5)
     alone = evaluate(model, obs[:3], DiagnosisSettings(replicates=reps, jobs=1), seed=5)
     assert alone[obs[2].key] == one[obs[2].key]
 
@@ -208,7 +217,7 @@ def stand_in_evaluate(angle, angle_sd, drop_ratio=lambda o: 0.8, drop_sd=0.003):
     reads ``angle(model)`` deg (sd ``angle_sd``), a drop ``drop_ratio(observation)`` of the
     model's nut-steel restitution (sd ``drop_sd``)."""
 
-    def evaluate(model, observations, settings, seed, only=None):
+    def evaluate(model, observations, settings, seed, only=None, profiles=None):
         e = model.resolved_parameters()["nut-steel.restitution"]
         out = {}
         for o in observations:
@@ -216,6 +225,10 @@ def stand_in_evaluate(angle, angle_sd, drop_ratio=lambda o: 0.8, drop_sd=0.003):
                 continue
             if o.observable == "stacking.angle":
                 out[o.key] = (angle(model), angle_sd)
+                if profiles is not None:  # a cone at that angle, 100 mm to its toe
+                    r = np.linspace(0.0, 100.0, 41)
+                    profiles[o.key] = {"r_mm": list(r), "n": 1, "h_mm": list(
+                        (100.0 - r) * np.tan(np.radians(angle(model))))}
             else:
                 out[o.key] = (drop_ratio(o) * e, drop_sd)
         return out
@@ -374,7 +387,7 @@ def test_a_baseline_consistent_with_noise_simulates_no_candidate(monkeypatch):
 
 @pytest.mark.parametrize(("type_c_angle", "told_apart"), [(30.0, False), (22.0, True)])
 def test_two_effects_that_explain_the_gap_alike_are_reported_as_not_told_apart(
-        monkeypatch, type_c_angle, told_apart):
+        monkeypatch, tmp_path, type_c_angle, told_apart):
     """A nut stood on its end reads the lever and type C alike (docs/gap.md): where two
     candidates explain the gap within the bar one must clear to be named over the baseline
     (chi2 9), the verdict names the better and says the observations do not tell it from the
@@ -394,6 +407,18 @@ def test_two_effects_that_explain_the_gap_alike_are_reported_as_not_told_apart(
     report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)),
                          DiagnosisSettings(effects=["lever", "rolling_form"], mc_draws=20))
     assert report["which"]["best"] == "lever"
+    # the report's plots: residuals, parameter gap, and the pile profiles overlaid (as given,
+    # re-calibrated, with the lever: the stand-in's 40 deg cone and its 30 deg one)
+    from engine.gap.report import plot_report
+    files = plot_report(report, tmp_path)
+    assert set(files) == {"residuals", "parameter_gap", "pile_profiles"}
+    assert all((tmp_path / f).stat().st_size > 1000 for f in map(str, files.values()))
+    lever = next(c for c in report["which"]["candidates"] if c["effect"] == "lever")
+    key = "stacking.angle[preset=quick]"
+    assert lever["verified"]["pile_profiles"][key]["h_mm"][0] == pytest.approx(
+        100.0 * np.tan(np.radians(30.0)))
+    assert report["where"]["pile_profiles"]["recalibrated"][key]["h_mm"][0] == pytest.approx(
+        100.0 * np.tan(np.radians(40.0)))
     if told_apart:
         assert report["which"]["not_told_apart"] == []
         assert "not told apart" not in report["which"]["verdict"]

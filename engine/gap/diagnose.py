@@ -53,6 +53,7 @@ from engine.scenes.bench import (
     STACKING_MEASURES,
     BenchModel,
     BenchResult,
+    mean_profile,
     observation_key,
     run_observable,
     seeded,
@@ -229,9 +230,13 @@ def _pool(jobs: int) -> ProcessPoolExecutor:
 
 def evaluate(model: BenchModel, observations: Sequence[Observation],
              settings: DiagnosisSettings, seed: int,
-             only: set[str] | None = None) -> dict[str, tuple[float, float]]:
+             only: set[str] | None = None,
+             profiles: dict[str, dict] | None = None) -> dict[str, tuple[float, float]]:
     """Simulate each observation's test: key -> (mean, standard error), same seeds for every
     model (common random numbers, so differences between models are not seed noise).
+
+    ``profiles``, when given, receives the mean pile profile of each stacking condition set
+    (``mean_profile``), under the angle's key.
 
     With ``settings.jobs`` > 1 the bench tests and the stacking scene's seeds run in that many
     processes; every unit has its own seed, so the result is the same as with one."""
@@ -263,13 +268,18 @@ def evaluate(model: BenchModel, observations: Sequence[Observation],
         results = {t: _run_task(tasks[t]) for t in order}
     # a stacking observation's seeds gathered into one result, as one call over them returns
     per_obs: dict[str, BenchResult] = {}
+    runs: dict[str, list[dict]] = {}
     for group, r in zip(owners, (results[t] for t in range(len(tasks))), strict=True):
         if isinstance(r, dict):
+            runs.setdefault(observation_key("stacking.angle", group[0].conditions), []) \
+                .append(r["profile"])
             for o in group:
                 per_obs.setdefault(o.key, BenchResult(o.observable, dict(o.conditions), [])) \
                     .values.append(r[o.observable])
         else:
             per_obs[group[0].key] = r
+    if profiles is not None:
+        profiles.update({key: mean_profile(p) for key, p in runs.items()})
     out = {}
     for key, r in per_obs.items():
         floor = float(settings.sim_se_floor.get(r.observable, 0.003))
@@ -343,7 +353,10 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     given = model.resolved_parameters()
 
     # ---- 1. where: the model as given
-    base = evaluate(model, obs, settings, seed)
+    # the pile profiles of the stacking runs (given, re-calibrated, each verified candidate):
+    # the report's overlay
+    profiles_given: dict[str, dict] = {}
+    base = evaluate(model, obs, settings, seed, profiles=profiles_given)
     s_given, se_given = _arr(base, keys, 0), _arr(base, keys, 1)
     tick("model as given")
 
@@ -383,7 +396,8 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     delta0 = recal(np.zeros(len(keys)))
     theta0 = clip_params(delta0)
     model0 = model.updated(parameters=theta0)
-    verified0 = evaluate(model0, obs, settings, seed)
+    profiles0: dict[str, dict] = {}
+    verified0 = evaluate(model0, obs, settings, seed, profiles=profiles0)
     s0, se0 = _arr(verified0, keys, 0), _arr(verified0, keys, 1)
     tick("re-calibrated baseline")
     pred0 = s_given + J @ delta0
@@ -419,6 +433,8 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
              "parameter_se": float(np.sqrt(par_var[i])),
              "surrogate_error": float(surrogate0[i]), "z_recalibrated": float(z0[i])}
             for k, i in idx.items()],
+        # mean pile profile of each stacking condition set, as given and re-calibrated
+        "pile_profiles": {"given": profiles_given, "recalibrated": profiles0},
         "gap_split_given": _split(y - s_given, lab_se, se_given, np.zeros(len(keys))),
         "gap_split_held_out": _split((y - s0)[ih], lab_se[ih], se0[ih], surrogate0[ih],
                                      par_var[ih]),
@@ -431,10 +447,11 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     }
 
     def verified_record(zv: np.ndarray, sv: np.ndarray, predicted: np.ndarray,
-                        theta: dict[str, float]) -> dict:
+                        theta: dict[str, float], profiles: dict | None = None) -> dict:
         """A simulated candidate: its standardised residuals, simulated values, the error of
-        the surrogate that chose it, and its parameters."""
+        the surrogate that chose it, its parameters and its pile profiles."""
         return {"held_out_rms": rms(zv[ih]), "calibration_rms": rms(zv[ic]),
+                "pile_profiles": dict(profiles or {}),
                 "z": {k: float(zv[i]) for k, i in idx.items()},
                 "simulated": {k: float(sv[i]) for k, i in idx.items()},
                 "surrogate_error": {k: float(sv[i] - predicted[i]) for k, i in idx.items()},
@@ -520,11 +537,12 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         # a switch is verified on, whatever fraction of its signature the fit took (one below
         # one half used to be rounded off here, so its "verification" was the baseline)
         m_eff = eff.apply(model.updated(parameters=theta), 1.0 if eff.categorical else a)
-        v = evaluate(m_eff, obs, settings, seed)
+        prof: dict[str, dict] = {}
+        v = evaluate(m_eff, obs, settings, seed, profiles=prof)
         sv, sev = _arr(v, keys, 0), _arr(v, keys, 1)
         zv = z_of(sv, sev)
         cand["verified"] = verified_record(
-            zv, sv, np.array([cand["predicted"][k] for k in keys]), theta)
+            zv, sv, np.array([cand["predicted"][k] for k in keys]), theta, prof)
         verified.append(cand)
         tick(f"full re-calibration with {eff.name}")
 
@@ -584,8 +602,9 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                 theta2 = clip_params(th - np.array([given[p] for p in params]) + frac * d_th)
                 if a2 <= 0:
                     continue
+                prof = {}
                 v = evaluate(eff.apply(model.updated(parameters=theta2), a2), obs, settings,
-                             seed)
+                             seed, profiles=prof)
                 sv2, sev2 = _arr(v, keys, 0), _arr(v, keys, 1)
                 zv2 = z_of(sv2, sev2)
                 # better on the held-out observations and still re-calibrated: the
@@ -602,7 +621,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
             cand["magnitude_sd"] = refit["magnitude_sd"]
             cand["parameters"] = theta2
             cand["verified"] = verified_record(zv2, sv2, np.array(refit["predicted_vector"]),
-                                               theta2)
+                                               theta2, prof)
         # the refinement steps this candidate did not take leave the count
         n_steps[0] -= 2 * refine_budget(cand) - (done[0] - ticks_before)
 

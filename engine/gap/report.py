@@ -99,7 +99,9 @@ def run_request(req: Mapping[str, Any] | list, progress=None, jobs: int = 1) -> 
 
 
 def plot_report(report: Mapping, out_dir: str | Path) -> dict[str, str]:
-    """Standardised residuals per observable before / after, and the parameter-space gap."""
+    """Standardised residuals per observable before / after, the parameter-space gap and, where
+    the stacking test was simulated, the mean pile profiles overlaid (as given, re-calibrated,
+    with the named effect)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -148,6 +150,28 @@ def plot_report(report: Mapping, out_dir: str | Path) -> dict[str, str]:
         fig.tight_layout()
         files["parameter_gap"] = str(out / "gap_parameters.png")
         fig.savefig(files["parameter_gap"], dpi=110)
+        plt.close(fig)
+    profiles = report["where"].get("pile_profiles", {})
+    if profiles.get("recalibrated"):
+        keys = sorted(profiles["recalibrated"])
+        fig, axes = plt.subplots(len(keys), 1, figsize=(7, 3.2 * len(keys)), squeeze=False)
+        shown = [("model as given", profiles.get("given", {}), "--"),
+                 ("re-calibrated baseline", profiles["recalibrated"], "-")]
+        if best:
+            shown.append((f"with {best}, re-calibrated",
+                          cand["verified"].get("pile_profiles", {}), "-"))
+        for ax, key in zip(axes[:, 0], keys, strict=True):
+            for label, prof, ls in shown:
+                if key in prof:
+                    ax.plot(prof[key]["r_mm"], prof[key]["h_mm"], ls=ls,
+                            label=f"{label} ({prof[key]['n']} runs)")
+            ax.set_title(key, fontsize=8)
+            ax.set_xlabel("distance from the tube's axis (mm)")
+            ax.set_ylabel("surface height (mm)")
+            ax.legend(fontsize=7)
+        fig.tight_layout()
+        files["pile_profiles"] = str(out / "gap_pile_profiles.png")
+        fig.savefig(files["pile_profiles"], dpi=110)
         plt.close(fig)
     return files
 

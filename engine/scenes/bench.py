@@ -907,16 +907,33 @@ height of the pile's top above the plate."""
 
 
 def stacking_measures(model: BenchModel, seed: int = 0, preset: str = "quick",
-                      **conditions: Any) -> dict[str, float]:
+                      **conditions: Any) -> dict[str, Any]:
     """One stacking run (engine.api.run_stacking_angle) under the model's parameters, contact
     law, clump, size spread, cohesion and stacking settings (``stacking_overrides``): every
-    observable of ``STACKING_MEASURES`` from it."""
+    observable of ``STACKING_MEASURES`` from it, and its pile profile under ``"profile"``
+    (``r_mm``, ``h_mm``: the surface height over the radius, mean of 8 sectors)."""
     from engine.api import run_stacking_angle
 
     overrides = stacking_overrides(model, preset, **conditions)
     r = run_stacking_angle(dict(model.parameters), preset=preset, seed=seed,
                            model=dict(model.model) or None, overrides=overrides or None)
-    return {name: float(getattr(r, field)) for name, (field, _) in STACKING_MEASURES.items()}
+    out: dict[str, Any] = {name: float(getattr(r, field))
+                           for name, (field, _) in STACKING_MEASURES.items()}
+    out["profile"] = {"r_mm": list(r.profile.r_mm), "h_mm": list(r.profile.h_mm)}
+    return out
+
+
+PROFILE_STEP_MM = 2.5
+
+
+def mean_profile(profiles: Sequence[Mapping[str, Sequence[float]]]) -> dict[str, list[float]]:
+    """The mean of several runs' pile profiles on one radial grid (every 2.5 mm from the axis
+    to the farthest toe): each run's h(r) interpolated, the plate (h = 0) beyond its toe."""
+    reach = max((p["r_mm"][-1] for p in profiles if p["r_mm"]), default=0.0)
+    grid = np.arange(0.0, reach + PROFILE_STEP_MM, PROFILE_STEP_MM)
+    hs = [np.interp(grid, p["r_mm"], p["h_mm"], right=0.0) for p in profiles if p["r_mm"]]
+    h = np.mean(hs, axis=0) if hs else np.zeros_like(grid)
+    return {"r_mm": [float(x) for x in grid], "h_mm": [float(x) for x in h], "n": len(hs)}
 
 
 def stacking_observable(model: BenchModel, n: int = 3, seed: int = 0,
