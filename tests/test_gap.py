@@ -153,7 +153,9 @@ def test_an_evaluation_in_two_processes_is_the_one_in_one():
     obs = [Observation("drop.restitution", {"plate": "steel"}, 0.3, 0.02, 20),
            Observation("roll.tan_tilt", {"plate": "steel", "laid": "width"}, 0.3, 0.02, 20),
            Observation("stacking.angle", {"preset": "quick", "n_particles": 40}, 40.0, 0.5, 20),
-           Observation("stacking.height", {"preset": "quick", "n_particles": 40}, 40.0, 1, 20)]
+           Observation("stacking.height", {"preset": "quick", "n_particles": 40}, 40.0, 1, 20),
+           Observation("stacking.base_diameter", {"preset": "quick", "n_particles": 40}, 150.0,
+                       10.0, 20)]
     model = BenchModel(parameters=dict(STUDY_MEASURED))
     reps = {"drop.restitution": 4, "roll.tan_tilt": 1, "stacking.angle": 2}
     one = evaluate(model, obs, DiagnosisSettings(replicates=reps, jobs=1), seed=5)
@@ -168,6 +170,9 @@ def test_an_evaluation_in_two_processes_is_the_one_in_one():
                             n_particles=40, observable="stacking.height")
     assert one[obs[2].key][0] == r.mean and one[obs[3].key][0] == h.mean
     assert h.unit == "mm" and 10.0 < h.mean < 150.0  # a heap of 40 nuts: one to several layers
+    d = stacking_observable(model, n=2, seed=seeded(5, obs[2].key), preset="quick",
+                            n_particles=40, observable="stacking.base_diameter")
+    assert one[obs[4].key][0] == d.mean and 80.0 < d.mean < 500.0  # wider than the 80 mm tube
     # the mean pile profile of the two runs comes back beside them, the same from one process
     # or two: highest near the axis, the plate beyond the toe
     p1, p2 = {}, {}
@@ -342,7 +347,7 @@ def test_a_switch_under_the_noise_is_never_verified_nor_named(monkeypatch):
     def flush(m):
         return (m.stacking.get("overrides") or {}).get("fill_protocol") == "flush"
 
-    def evaluate(model, observations, settings, seed, only=None):
+    def evaluate(model, observations, settings, seed, only=None, profiles=None):
         e = model.resolved_parameters()["nut-steel.restitution"]
         return {o.key: ((39.8, 6.0) if flush(model) else (40.0, 0.5))
                 if o.observable == "stacking.angle" else (0.8 * e, 0.003)
@@ -464,5 +469,5 @@ def test_the_edge_table_of_observables_matches_the_scenes():
     assert OBSERVABLES["roll.tan_tilt"].condition("laid").choices == ROLL_LAID
     assert set(OBSERVABLES) == set(BENCH_TESTS) | set(STACKING_MEASURES)
     assert set(BENCH_OBSERVABLES) == set(BENCH_TESTS)
-    for name, (_, unit) in STACKING_MEASURES.items():
+    for name, (_, _, unit) in STACKING_MEASURES.items():
         assert OBSERVABLES[name].unit == unit

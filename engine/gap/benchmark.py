@@ -80,7 +80,12 @@ SUITES: dict[str, tuple[tuple[str, dict, float], ...]] = {
     # the steel suite plus the stacking angle: the effects that act on the bed alone
     "steel+stacking": (),
 }
-_STACKING = (("stacking.angle", {"preset": "quick"}, 0.535),)
+# the stacking angle with the study's sd, and (since session 20) the pile's width at the plate
+# from the same side photograph: the study did not measure it, so its sd is the simulated
+# per-run sd on `quick` at the study's measured parameters (2 x 7.2 mm over 8 seeds; the flush
+# fill 2 x 5.4; docs/gap.md, "The pile's height and width")
+_STACKING = (("stacking.angle", {"preset": "quick"}, 0.535),
+             ("stacking.base_diameter", {"preset": "quick"}, 14.4))
 SUITES["bench+stacking"] = SUITES["bench"] + _STACKING
 SUITES["steel+stacking"] = SUITES["steel"] + _STACKING
 # in "steel" the steel-plate tests calibrate the steel-pair parameters; the rest are held out

@@ -156,7 +156,8 @@ class DiagnosisSettings:
     # identical replicates; the floor stands for what the replicates cannot show)
     sim_se_floor: Mapping[str, float] = field(default_factory=lambda: {
         "drop.restitution": 0.003, "slide.tan_tilt": 0.003, "roll.tan_tilt": 0.003,
-        "bulk.density": 4.0, "stacking.angle": 1.0, "stacking.height": 1.0})
+        "bulk.density": 4.0, "stacking.angle": 1.0, "stacking.height": 1.0,
+        "stacking.base_diameter": 1.0})
     effects: Sequence[str] | None = None  # default: every registered effect
     calibrate: Sequence[str] | None = None  # observation keys; default: default_split
     parameters: Sequence[str] | None = None  # contact parameters re-calibrated
@@ -181,9 +182,9 @@ Progress = Callable[[str, float], None]
 
 
 def _replicates(settings: DiagnosisSettings, o: Observation) -> int:
-    # the pile's height comes from the angle's runs: as many as the angle's unless set
+    # the pile's height and width come from the angle's runs: as many as the angle's unless set
     name = o.observable
-    if name == "stacking.height" and name not in settings.replicates:
+    if name.startswith("stacking.") and name not in settings.replicates:
         name = "stacking.angle"
     n = int(settings.replicates.get(name, 2))
     if o.conditions.get("plate") == "nut" and o.observable != "drop.restitution":

@@ -93,6 +93,11 @@ OBSERVABLES: dict[str, ObservableSpec] = {s.name: s for s in (
                    "off the same side photograph as the angle",
                    (ConditionSpec("preset", choices=("paper", "lab", "quick"),
                                   description="the stacking preset"),), open_conditions=True),
+    ObservableSpec("stacking.base_diameter", "mm", 0.0, 1000.0,
+                   "width of the pile at the plate in the lifted-cylinder test (its base "
+                   "diameter), read off the same side photograph as the angle",
+                   (ConditionSpec("preset", choices=("paper", "lab", "quick"),
+                                  description="the stacking preset"),), open_conditions=True),
 )}
 BENCH_OBSERVABLES = tuple(n for n in OBSERVABLES if not n.startswith("stacking."))
 """The observables a bench test measures in seconds (the service diagnoses these)."""

@@ -900,10 +900,13 @@ def stacking_overrides(model: BenchModel, preset: str = "quick",
     return overrides
 
 
-STACKING_MEASURES = {"stacking.angle": ("angle_deg", "deg"),
-                     "stacking.height": ("pile_height_mm", "mm")}
-"""What one stacking run gives a diagnosis, from the same side view: the flank angle and the
-height of the pile's top above the plate."""
+STACKING_MEASURES = {"stacking.angle": ("angle_deg", 1.0, "deg"),
+                     "stacking.height": ("pile_height_mm", 1.0, "mm"),
+                     "stacking.base_diameter": ("pile_base_radius_mm", 2.0, "mm")}
+"""What one stacking run gives a diagnosis, from the same side view (result field, factor,
+unit): the flank angle, the height of the pile's top above the plate, and the pile's width
+at the plate (twice the base radius: the 98th percentile of the bottom layer's reach from the
+axis, so a stray nut does not set it)."""
 
 
 def stacking_measures(model: BenchModel, seed: int = 0, preset: str = "quick",
@@ -917,8 +920,8 @@ def stacking_measures(model: BenchModel, seed: int = 0, preset: str = "quick",
     overrides = stacking_overrides(model, preset, **conditions)
     r = run_stacking_angle(dict(model.parameters), preset=preset, seed=seed,
                            model=dict(model.model) or None, overrides=overrides or None)
-    out: dict[str, Any] = {name: float(getattr(r, field))
-                           for name, (field, _) in STACKING_MEASURES.items()}
+    out: dict[str, Any] = {name: float(getattr(r, field)) * factor
+                           for name, (field, factor, _) in STACKING_MEASURES.items()}
     out["profile"] = {"r_mm": list(r.profile.r_mm), "h_mm": list(r.profile.h_mm)}
     return out
 
@@ -945,7 +948,7 @@ def stacking_observable(model: BenchModel, n: int = 3, seed: int = 0,
               for k in range(n)]
     return BenchResult(observable=observable, conditions={"preset": preset, **{
         k: v for k, v in conditions.items()}}, values=values,
-        unit=STACKING_MEASURES[observable][1])
+        unit=STACKING_MEASURES[observable][2])
 
 
 def seeded(seed: int, *names: object) -> int:
