@@ -111,6 +111,12 @@ def plot_report(report: Mapping, out_dir: str | Path) -> dict[str, str]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = {}
+
+    def save(fig, name: str, filename: str) -> None:
+        fig.tight_layout()
+        files[name] = str(out / filename)
+        fig.savefig(files[name], dpi=110)
+        plt.close(fig)
     rows = report["where"]["observables"]
     best = report["which"]["best"]
     after = None
@@ -129,10 +135,7 @@ def plot_report(report: Mapping, out_dir: str | Path) -> dict[str, str]:
     ax.axvline(2, color="grey", lw=0.5, ls="--")
     ax.set_xlabel("standardised residual (observed - simulated) / noise")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    files["residuals"] = str(out / "gap_residuals.png")
-    fig.savefig(files["residuals"], dpi=110)
-    plt.close(fig)
+    save(fig, "residuals", "gap_residuals.png")
     gap = report["where"]["parameter_gap"]
     if gap:
         fig, ax = plt.subplots(figsize=(7, 0.5 * len(gap) + 1.5))
@@ -147,10 +150,7 @@ def plot_report(report: Mapping, out_dir: str | Path) -> dict[str, str]:
         ax.set_yticks(ypos, [g["parameter"] for g in gap], fontsize=8)
         ax.set_xlabel("value")
         ax.legend(fontsize=7)
-        fig.tight_layout()
-        files["parameter_gap"] = str(out / "gap_parameters.png")
-        fig.savefig(files["parameter_gap"], dpi=110)
-        plt.close(fig)
+        save(fig, "parameter_gap", "gap_parameters.png")
     profiles = report["where"].get("pile_profiles", {})
     if profiles.get("recalibrated"):
         keys = sorted(profiles["recalibrated"])
@@ -169,10 +169,7 @@ def plot_report(report: Mapping, out_dir: str | Path) -> dict[str, str]:
             ax.set_xlabel("distance from the tube's axis (mm)")
             ax.set_ylabel("surface height (mm)")
             ax.legend(fontsize=7)
-        fig.tight_layout()
-        files["pile_profiles"] = str(out / "gap_pile_profiles.png")
-        fig.savefig(files["pile_profiles"], dpi=110)
-        plt.close(fig)
+        save(fig, "pile_profiles", "gap_pile_profiles.png")
     return files
 
 
