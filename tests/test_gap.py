@@ -471,3 +471,31 @@ def test_the_edge_table_of_observables_matches_the_scenes():
     assert set(BENCH_OBSERVABLES) == set(BENCH_TESTS)
     for name, (_, _, unit) in STACKING_MEASURES.items():
         assert OBSERVABLES[name].unit == unit
+
+
+def test_an_effect_the_fit_turned_off_is_not_simulated_again(monkeypatch):
+    """A continuous effect fitted at magnitude 0, re-calibrated as the baseline was, is the
+    re-calibrated baseline: its verification reads the baseline's simulation instead of
+    running it again. Stand-in: the angle reads 40 deg plus 10 per m/s of faster lift; the
+    lab reads 30, which no faster lift brings nearer."""
+    import engine.gap.diagnose as dg
+
+    def angle(m):
+        return 40.0 + 10.0 * float(dict(m.stacking.get("added", {}) or {}).get("lift_speed", 0))
+
+    inner = stand_in_evaluate(angle, angle_sd=0.2)
+    models = []
+    monkeypatch.setattr(dg, "evaluate", lambda m, *a, **k: models.append(m) or inner(m, *a, **k))
+    e = STUDY_MEASURED["nut-steel.restitution"]
+    obs = [Observation("drop.restitution", {"plate": "steel"}, 0.8 * e, 0.022, 20),
+           Observation("stacking.angle", {"preset": "quick"}, 30.0, 0.535, 20)]
+    report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)),
+                         DiagnosisSettings(effects=["lift_speed"], mc_draws=20))
+    (lift,) = report["which"]["candidates"]
+    assert lift["magnitude"] == 0.0 and report["which"]["best"] is None
+    baseline_rms = report["how_far"]["held_out_rms_before"]
+    assert lift["verified"]["held_out_rms"] == baseline_rms
+    # as given, one sensitivity (e nut-steel), the re-calibrated baseline, the signature:
+    # nothing more (the lift at 0 is not simulated again)
+    assert len(models) == 4
+    assert sum(m.stacking.get("added") is None for m in models) == 3

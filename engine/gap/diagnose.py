@@ -538,10 +538,16 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         # a switch is verified on, whatever fraction of its signature the fit took (one below
         # one half used to be rounded off here, so its "verification" was the baseline)
         m_eff = eff.apply(model.updated(parameters=theta), 1.0 if eff.categorical else a)
-        prof: dict[str, dict] = {}
-        v = evaluate(m_eff, obs, settings, seed, profiles=prof)
-        sv, sev = _arr(v, keys, 0), _arr(v, keys, 1)
-        zv = z_of(sv, sev)
+        if m_eff == model0:
+            # the fit turned the effect off and re-calibrated as the baseline did: the model is
+            # the re-calibrated baseline, already simulated with these seeds (in seed 6's
+            # flattened case two such verifications read the baseline's RMS to the last digit)
+            sv, zv, prof = s0, z0, profiles0
+        else:
+            prof = {}
+            v = evaluate(m_eff, obs, settings, seed, profiles=prof)
+            sv, sev = _arr(v, keys, 0), _arr(v, keys, 1)
+            zv = z_of(sv, sev)
         cand["verified"] = verified_record(
             zv, sv, np.array([cand["predicted"][k] for k in keys]), theta, prof)
         verified.append(cand)
