@@ -254,12 +254,12 @@ def evaluate(model: BenchModel, observations: Sequence[Observation],
             continue
         tasks.append(("bench", model, o.observable, dict(o.conditions), _replicates(settings, o),
                       seeded(seed, _seed_key(o))))
-        owners.append([o])
+        owners.append((o.key, [o]))
     for key, group in stacking.items():
         n = max(_replicates(settings, o) for o in group)
         tasks += [("stacking", model, None, dict(group[0].conditions), 1, seeded(seed, key) + k)
                   for k in range(n)]
-        owners += [group] * n
+        owners += [(key, group)] * n
     # the long units first, so that the last to finish is a short one
     order = sorted(range(len(tasks)), key=lambda t: tasks[t][0] != "stacking")
     if settings.jobs > 1 and len(tasks) > 1:
@@ -270,15 +270,14 @@ def evaluate(model: BenchModel, observations: Sequence[Observation],
     # a stacking observation's seeds gathered into one result, as one call over them returns
     per_obs: dict[str, BenchResult] = {}
     runs: dict[str, list[dict]] = {}
-    for group, r in zip(owners, (results[t] for t in range(len(tasks))), strict=True):
+    for (key, group), r in zip(owners, (results[t] for t in range(len(tasks))), strict=True):
         if isinstance(r, dict):
-            runs.setdefault(observation_key("stacking.angle", group[0].conditions), []) \
-                .append(r["profile"])
+            runs.setdefault(key, []).append(r["profile"])
             for o in group:
                 per_obs.setdefault(o.key, BenchResult(o.observable, dict(o.conditions), [])) \
                     .values.append(r[o.observable])
         else:
-            per_obs[group[0].key] = r
+            per_obs[key] = r
     if profiles is not None:
         profiles.update({key: mean_profile(p) for key, p in runs.items()})
     out = {}
@@ -564,8 +563,11 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     # (chi-square p > 0.05) would only be fitted to noise, and once one does, refining its
     # rivals could only fit them to noise too (in seed 6's cohesion case, cohesion verified
     # at p 0.085 and four refinement rounds of two rivals took 500 s of its 1427 s)
+    def chi2_verified(c: dict) -> float:
+        return n_h * c["verified"]["held_out_rms"] ** 2
+
     def fits_within_noise(c: dict) -> bool:
-        return _chi2_sf(n_h * c["verified"]["held_out_rms"] ** 2, n_h) > 0.05
+        return _chi2_sf(chi2_verified(c), n_h) > 0.05
 
     # the best verified first, so that a rival is not refined once the best fits
     verified.sort(key=lambda c: c["verified"]["held_out_rms"])
@@ -635,10 +637,6 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     base_rms = rms(z0[ih])
     verdict, best, rivals, at_bound = "no unmodelled effect detected", None, [], False
     ranked = sorted(verified, key=lambda c: c["verified"]["held_out_rms"])
-
-    def chi2_verified(c: dict) -> float:
-        return n_h * c["verified"]["held_out_rms"] ** 2
-
     if n_h == 0:
         verdict = "no held-out observables: nothing to attribute"
     elif p_base > settings.name_p:

@@ -191,7 +191,7 @@ def _stacking_setting(section: str, key: str, value_of: Callable[[float], object
     return apply
 
 
-STACKING_ONLY = frozenset({"stacking.angle", "stacking.height", "stacking.base_diameter"})
+STACKING_ONLY = ALL_OBSERVABLES - BENCH_OBSERVABLES  # the stacking photograph's
 
 for _effect in (
     Effect("flattened", "the real 15.1 x 12.8 mm cross-section instead of the axisymmetric "
