@@ -123,6 +123,34 @@ def test_tiny_blind_benchmark_finds_the_flattening_and_blames_nothing_without_it
     assert flat["held_out_rms_after"] <= 0.5 * flat["held_out_rms_before"]
 
 
+def test_a_synthetic_observation_states_the_noise_its_mean_carries(monkeypatch):
+    """The synthetic lab's mean scatters about the true model's expectation by the lab's
+    noise and by the seed error of the simulated truth; its record's sd / sqrt(n) must say
+    both, so the true model's standardised residual has unit variance (stand-in simulation:
+    the expectation plus a seed error of known size)."""
+    import engine.gap.benchmark as bm
+
+    truth = {"stacking.angle": (45.0, 1.3), "drop.restitution": (0.3, 0.006)}
+    rng = np.random.default_rng(11)
+
+    def noisy(model, obs, settings, seed, **kw):  # type: ignore[no-untyped-def]
+        return {o.key: (truth[o.observable][0] + truth[o.observable][1]
+                        * rng.standard_normal(), truth[o.observable][1]) for o in obs}
+
+    monkeypatch.setattr(bm, "evaluate", noisy)
+    monkeypatch.setitem(bm.SUITES, "_two", (("stacking.angle", {"preset": "quick"}, 0.535),
+                                            ("drop.restitution", {"plate": "steel"}, 0.022)))
+    z = {k: [] for k in truth}
+    for i in range(2000):
+        case = bm.Case(i, None, 0.0, dict(STUDY_MEASURED), 1000 + i)
+        for o in bm.synthesise(case, "_two", DiagnosisSettings()):
+            z[o.observable].append((o.mean - truth[o.observable][0]) / o.se)
+    # 2000 draws: the sd of a unit-variance sample is within 0.05 of 1 (3.2 se); stating the
+    # lab's sd alone gave 10.9 for the angle and 1.6 for the drop
+    for k, v in z.items():
+        assert np.std(v) == pytest.approx(1.0, abs=0.05), k
+
+
 def test_a_case_run_alone_is_drawn_as_in_the_whole_run(monkeypatch):
     """--only-cases: the skipped cases are drawn all the same, so case 3 run alone has the
     effect, magnitude, parameters and seeds it has in a run of every case (stand-in
@@ -499,3 +527,37 @@ def test_an_effect_the_fit_turned_off_is_not_simulated_again(monkeypatch):
     # nothing more (the lift at 0 is not simulated again)
     assert len(models) == 4
     assert sum(m.stacking.get("added") is None for m in models) == 3
+
+
+def test_a_refinement_retakes_no_stacking_sensitivity_to_the_parameters(monkeypatch):
+    """A refinement round re-takes the sensitivities at the candidate's own point: to its
+    magnitude on every observation, and to each parameter on the bench tests alone (the
+    stacking rows keep the global ones, a seed-noise-dominated difference on real piles).
+    Stand-in: the angle reads 40 deg + 100 deg/(m/s)^2 x (faster lift)^2, so the linear fit
+    from the signature at 0.05 m/s overshoots the lab's 44 (true: 0.2 m/s) and the
+    refinement must bring it back."""
+    import engine.gap.diagnose as dg
+
+    def angle(m):
+        lift = float(dict(m.stacking.get("added", {}) or {}).get("lift_speed", 0))
+        return 40.0 + 100.0 * lift ** 2
+
+    inner = stand_in_evaluate(angle, angle_sd=0.2)
+    calls = []
+    monkeypatch.setattr(dg, "evaluate",
+                        lambda m, obs, s, seed, only=None, profiles=None: calls.append(only)
+                        or inner(m, obs, s, seed, only=only, profiles=profiles))
+    e = STUDY_MEASURED["nut-steel.restitution"]
+    obs = [Observation("drop.restitution", {"plate": "steel"}, 0.8 * e, 0.022, 20),
+           Observation("stacking.angle", {"preset": "quick"}, 44.0, 0.535, 20)]
+    steps = []
+    report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)),
+                         DiagnosisSettings(effects=["lift_speed"], mc_draws=20),
+                         progress=lambda what, f: steps.append(what))
+    (lift,) = report["which"]["candidates"]
+    assert lift["refined_from"], "the stand-in's curvature must call for a refinement"
+    assert lift["magnitude"] == pytest.approx(0.2, abs=0.03)
+    # one parameter (e nut-steel): per round one sensitivity to it, on the drop alone
+    rounds = steps.count("sensitivities with lift_speed")
+    assert rounds >= len(lift["refined_from"])
+    assert calls.count({"drop.restitution"}) == rounds

@@ -4,9 +4,10 @@ Per case, drawn from the seed: one effect of the library (or none) with a magnit
 contact parameters scattered about the nominal ones. The true model (nominal model + true
 parameters + effect) is simulated under every observation's conditions with seeds the
 diagnosis never uses, and the lab's noise is added: each mean gets N(0, sd / sqrt(n)) with the
-study's sd of that test and n = 20. ``diagnose`` then receives only those observation records
-and the nominal model: the case object (effect, magnitude, true parameters) stays in this
-module and is used for scoring alone.
+study's sd of that test and n = 20. The record states the noise its mean really carries, the
+lab's and the simulated truth's seed error together (``stated_sd``). ``diagnose`` then
+receives only those observation records and the nominal model: the case object (effect,
+magnitude, true parameters) stays in this module and is used for scoring alone.
 
 Scores: top-1 (the named effect, or "none" when the diagnosis detects nothing), the magnitude
 recovered, and the shrinkage of the held-out gap (RMS of standardised held-out residuals after
@@ -33,7 +34,7 @@ from engine.gap.effects import EFFECTS
 from engine.params import STUDY_MEASURED
 from engine.scenes.bench import BenchModel, seeded
 
-__all__ = ["SUITES", "run_benchmark", "synthesise", "Case", "table_markdown"]
+__all__ = ["SUITES", "run_benchmark", "synthesise", "stated_sd", "Case", "table_markdown"]
 
 # not in the study: the steel slide with a weight 20 times the group's (160 g) on it, which
 # Coulomb friction ignores and cohesion does not (docs/gap.md, "Cohesion")
@@ -145,9 +146,21 @@ def synthesise(case: Case, suite: str, settings: DiagnosisSettings,
     rng = np.random.default_rng(seeded(case.seed, "lab noise"))
     out = []
     for o in obs:
-        mean = sim[o.key][0] + rng.standard_normal() * o.sd / math.sqrt(LAB_N)
-        out.append(Observation(o.observable, dict(o.conditions), float(mean), o.sd, LAB_N))
+        truth, truth_se = sim[o.key]
+        mean = truth + rng.standard_normal() * o.sd / math.sqrt(LAB_N)
+        out.append(Observation(o.observable, dict(o.conditions), float(mean),
+                               stated_sd(o.sd, truth_se), LAB_N))
     return out
+
+
+def stated_sd(lab_sd: float, truth_se: float, n: int = LAB_N) -> float:
+    """The sd a synthetic observation states, so that sd / sqrt(n) is the noise its mean
+    carries: the lab's own (sd / sqrt(n)) and the seed error of the simulated truth it was
+    drawn about (a real lab's mean scatters about its expectation alone; the synthetic one's
+    expectation is itself a mean of seeds). Until session 21 the record stated the lab's sd
+    alone, and the stacking angle's mean (8 seeds of sd about 3.7 deg: se 1.3) claimed the
+    lab's 0.12 deg."""
+    return math.sqrt(lab_sd ** 2 + n * truth_se ** 2)
 
 
 def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",

@@ -362,6 +362,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
 
     # Jacobian at the given point (common random numbers)
     J = np.zeros((len(keys), len(params)))
+    J_se = np.zeros_like(J)
     steps = []
     for j, p in enumerate(params):
         h = FD_STEP[p.split(".")[1]]
@@ -372,6 +373,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         steps.append(h)
         d = evaluate(model.updated(parameters={p: given[p] + h}), obs, settings, seed)
         J[:, j] = (_arr(d, keys, 0) - s_given) / h
+        J_se[:, j] = np.sqrt(_arr(d, keys, 1) ** 2 + se_given ** 2) / abs(h)
         tick(f"sensitivity to {p}")
     steps_a = np.abs(np.array(steps))
     sigma2 = lab_se**2 + se_given**2
@@ -431,7 +433,12 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
              "z_given": float(z_given[i]),
              "simulated_recalibrated": float(s0[i]), "sim_se": float(se0[i]),
              "parameter_se": float(np.sqrt(par_var[i])),
-             "surrogate_error": float(surrogate0[i]), "z_recalibrated": float(z0[i])}
+             "surrogate_error": float(surrogate0[i]), "z_recalibrated": float(z0[i]),
+             # d(observable)/d(parameter) at the given point, and the seed error of that
+             # finite difference taken as if the two runs were independent (an upper bound:
+             # common random numbers correlate them, chaotic piles little)
+             "sensitivity": {p: float(J[i, j]) for j, p in enumerate(params)},
+             "sensitivity_se": {p: float(J_se[i, j]) for j, p in enumerate(params)}}
             for k, i in idx.items()],
         # mean pile profile of each stacking condition set, as given and re-calibrated
         "pile_profiles": {"given": profiles_given, "recalibrated": profiles0},
@@ -571,6 +578,10 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
 
     # the best verified first, so that a rival is not refined once the best fits
     verified.sort(key=lambda c: c["verified"]["held_out_rms"])
+    # the rows whose parameter sensitivities a refinement re-takes: all but the stacking ones
+    local = np.array([i for i, k in enumerate(keys)
+                      if by_key[k].observable not in STACKING_MEASURES], dtype=int)
+    local_names = {by_key[keys[i]].observable for i in local}
     for cand in verified if params else []:
         eff = EFFECTS[cand["effect"]]
         ticks_before = done[0]
@@ -587,14 +598,21 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
             va = evaluate(eff.apply(m_here, a + h_a), obs, settings, seed)
             S_loc, S_loc_se = (_arr(va, keys, 0) - v0) / h_a, \
                 np.sqrt(_arr(va, keys, 1) ** 2 + se_given**2) / abs(h_a)
-            J_loc = np.zeros_like(J)
+            # the stacking rows keep the global sensitivities: a parameter step's paired
+            # stacking runs diverge (chaotic piles), so that finite difference is mostly
+            # seed noise wherever it is taken (`sensitivity_se` in the report), and
+            # re-taking it cost three stacking evaluations a round, 14-sphere ones for
+            # the flattened clump (seed 6's flattened case: 1378 s)
+            J_loc = J.copy()
             for j, p in enumerate(params):
+                if not local_names:
+                    break
                 h = steps[j]
                 lo_p, hi_p = PARAMETER_SPECS[p].low, PARAMETER_SPECS[p].high
                 h = h if lo_p <= th[j] + h <= hi_p else -h
                 vp = evaluate(eff.apply(model.updated(parameters={**theta, p: th[j] + h}), a),
-                              obs, settings, seed)
-                J_loc[:, j] = (_arr(vp, keys, 0) - v0) / h
+                              obs, settings, seed, only=local_names)
+                J_loc[local, j] = (np.array([vp[keys[i]][0] for i in local]) - v0[local]) / h
             tick(f"sensitivities with {eff.name}")
             # the local model in the fit's terms: s(a', th') = s0' + a' S + J (th' - given)
             s0_loc = v0 - a * S_loc - J_loc @ (th - np.array([given[p] for p in params]))
