@@ -115,6 +115,8 @@ def test_tiny_blind_benchmark_finds_the_flattening_and_blames_nothing_without_it
     cases = {r["effect"]: r for r in result["cases"]}
     assert set(cases) == {"none", "flattened"}
     assert cases["none"]["named"] == "none"
+    # each row says where the gap lay: the baseline's z on the held-out observable
+    assert set(cases["none"]["baseline_z"]) == {"roll.tan_tilt[laid=width,plate=steel]"}
     flat = cases["flattened"]
     assert flat["named"] == "flattened"
     # the magnitude (fraction of the measured flattening) recovered within 30 %
@@ -162,7 +164,8 @@ def test_a_case_run_alone_is_drawn_as_in_the_whole_run(monkeypatch):
         monkeypatch.setattr(bm, "synthesise", lambda case, suite, settings: seen.append(case))
         monkeypatch.setattr(bm, "diagnose", lambda obs, model, settings, progress=None: {
             "which": {"best": None, "magnitude": None, "not_told_apart": [], "verdict": "",
-                      "candidates": []},
+                      "candidates": [], "baseline_p": 1.0},
+            "where": {"observables": []},
             "how_far": {"held_out_rms_before": 1.0, "held_out_rms_after": 1.0}})
         result = run_benchmark(n_cases=5, seed=6, suite="steel", only_cases=only)
         return seen, result

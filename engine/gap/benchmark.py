@@ -223,6 +223,11 @@ def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",
             "held_out_rms_before": before, "held_out_rms_after": after,
             "shrinkage": (after / before) if before and before > 0 else math.nan,
             "verdict": report["which"]["verdict"], "wall_s": time.perf_counter() - w0,
+            # where the gap lay: the re-calibrated baseline's standardised residual on each
+            # held-out observable, and the p of its chi-square
+            "baseline_z": {o["key"]: o["z_recalibrated"] for o in report["where"]["observables"]
+                           if o["role"] == "held_out"},
+            "baseline_p": report["which"]["baseline_p"],
             "identifiable": [c["effect"] for c in report["which"]["candidates"]
                              if c["identifiable"]],
             # what each effect could show here: its fitted magnitude, the leave-one-out

@@ -145,8 +145,11 @@ class DiagnosisSettings:
     # slide: 8 headings, since under the element lever or type C a group whose row lies
     # across the slope rocks at tan ~ mu_r where other headings slide at mu_s (a mixture one
     # heading cannot show; 0.12 s a heading)
+    # drop: 96, so that the seed error of a simulated restitution (per-drop sd about 0.05 on
+    # steel at the study's measured parameters) is about the lab's 0.022 / sqrt(20); with 24
+    # (before session 21) it was twice the lab's, and the drop is the kernel's signature
     replicates: Mapping[str, int] = field(default_factory=lambda: {
-        "drop.restitution": 24, "slide.tan_tilt": 8, "roll.tan_tilt": 1, "bulk.density": 1,
+        "drop.restitution": 96, "slide.tan_tilt": 8, "roll.tan_tilt": 1, "bulk.density": 1,
         "stacking.angle": 4})
     nut_plate_replicates: int = 4  # bumpy plates scatter: more replicates there
     # a nut stood on its end has no preferred heading, and a flattened nut's tip pair tips
