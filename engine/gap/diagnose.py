@@ -584,7 +584,8 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     # the rows whose parameter sensitivities a refinement re-takes: all but the stacking ones
     local = np.array([i for i, k in enumerate(keys)
                       if by_key[k].observable not in STACKING_MEASURES], dtype=int)
-    local_names = {by_key[keys[i]].observable for i in local}
+    local_keys = [keys[i] for i in local]
+    local_names = {by_key[k].observable for k in local_keys}
     for cand in verified if params else []:
         eff = EFFECTS[cand["effect"]]
         ticks_before = done[0]
@@ -607,15 +608,13 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
             # re-taking it cost three stacking evaluations a round, 14-sphere ones for
             # the flattened clump (seed 6's flattened case: 1378 s)
             J_loc = J.copy()
-            for j, p in enumerate(params):
-                if not local_names:
-                    break
+            for j, p in enumerate(params if local_names else ()):
                 h = steps[j]
                 lo_p, hi_p = PARAMETER_SPECS[p].low, PARAMETER_SPECS[p].high
                 h = h if lo_p <= th[j] + h <= hi_p else -h
                 vp = evaluate(eff.apply(model.updated(parameters={**theta, p: th[j] + h}), a),
                               obs, settings, seed, only=local_names)
-                J_loc[local, j] = (np.array([vp[keys[i]][0] for i in local]) - v0[local]) / h
+                J_loc[local, j] = (_arr(vp, local_keys, 0) - v0[local]) / h
             tick(f"sensitivities with {eff.name}")
             # the local model in the fit's terms: s(a', th') = s0' + a' S + J (th' - given)
             s0_loc = v0 - a * S_loc - J_loc @ (th - np.array([given[p] for p in params]))
