@@ -564,3 +564,8 @@ def test_a_refinement_retakes_no_stacking_sensitivity_to_the_parameters(monkeypa
     rounds = steps.count("sensitivities with lift_speed")
     assert rounds >= len(lift["refined_from"])
     assert calls.count({"drop.restitution"}) == rounds
+    # the report counts the rounds it tried and the steps it took, and times the stages
+    assert lift["refinement"]["rounds"] == rounds
+    assert lift["refinement"]["accepted"] == len(lift["refined_from"])
+    assert set(report["stage_s"]) == {"where", "signatures", "verification", "refinement"}
+    assert sum(report["stage_s"].values()) <= report["wall_s"]

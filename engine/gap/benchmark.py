@@ -36,9 +36,12 @@ from engine.scenes.bench import BenchModel, seeded
 
 __all__ = ["SUITES", "run_benchmark", "synthesise", "stated_sd", "Case", "table_markdown"]
 
-# not in the study: the steel slide with a weight 20 times the group's (160 g) on it, which
-# Coulomb friction ignores and cohesion does not (docs/gap.md, "Cohesion")
-_LOADED_SLIDE = ("slide.tan_tilt", {"plate": "steel", "load": 20.0}, 0.028)
+# not in the study: the steel slide with weights of 5, 20 and 50 times the group's (40, 160
+# and 400 g) on it, which Coulomb friction ignores and cohesion does not: the tilt against the
+# load, as a tribologist tells adhesion from friction (docs/gap.md, "Cohesion"). 20 x alone
+# until session 22; each load is a test of its own with the slide's sd
+_LOADED_SLIDES = tuple(("slide.tan_tilt", {"plate": "steel", "load": w}, 0.028)
+                       for w in (5.0, 20.0, 50.0))
 # not in the study: a nut stood on its end, which tips at tan = mu_r under the centre-of-mass
 # lever and at about a third of it when the lever is the tip sphere's radius (docs/gap.md,
 # "A nut stood on its end"); it takes the roll test's sd
@@ -53,7 +56,7 @@ SUITES: dict[str, tuple[tuple[str, dict, float], ...]] = {
         ("roll.tan_tilt", {"plate": "steel", "laid": "thickness"}, 0.045),
         ("roll.tan_tilt", {"plate": "steel", "laid": "width"}, 0.045),
         ("drop.restitution", {"plate": "steel", "height_m": 0.05}, 0.022),
-        _LOADED_SLIDE,
+        *_LOADED_SLIDES,
         _STANDING_ROLL,
     ),
     # the smallest useful suite (tests): the nut rolled on steel laid flat and on its edge,
@@ -73,7 +76,7 @@ SUITES: dict[str, tuple[tuple[str, dict, float], ...]] = {
         ("roll.tan_tilt", {"plate": "nut", "laid": "thickness"}, 0.061),
         ("roll.tan_tilt", {"plate": "steel", "laid": "width"}, 0.045),
         ("drop.restitution", {"plate": "steel", "height_m": 0.05}, 0.022),
-        _LOADED_SLIDE,
+        *_LOADED_SLIDES,
         _STANDING_ROLL,
     ),
     # the bench suite plus the stacking angle (quick preset): minutes per evaluation
@@ -228,6 +231,11 @@ def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",
             "baseline_z": {o["key"]: o["z_recalibrated"] for o in report["where"]["observables"]
                            if o["role"] == "held_out"},
             "baseline_p": report["which"]["baseline_p"],
+            # where the case's time went: the diagnosis's stages, and each verified
+            # candidate's refinement (rounds tried, steps accepted, seconds)
+            "stage_s": dict(report.get("stage_s", {})),
+            "refinement": {c["effect"]: c["refinement"] for c in report["which"]["candidates"]
+                           if "refinement" in c},
             "identifiable": [c["effect"] for c in report["which"]["candidates"]
                              if c["identifiable"]],
             # what each effect could show here: its fitted magnitude, the leave-one-out

@@ -467,6 +467,10 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                 "surrogate_error": {k: float(sv[i] - predicted[i]) for k, i in idx.items()},
                 "parameters": theta}
 
+    # wall seconds of each stage (the benchmark splits a case's time by them)
+    stage_s = {"where": time.perf_counter() - t_start}
+    t_stage = time.perf_counter()
+
     # ---- 2. which: signatures at the point as given (the calibrated point)
     candidates = []
     rng = np.random.default_rng(seeded(seed, "mc"))
@@ -516,6 +520,9 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     # named, as the flush fill once was in a lever case, seed 7)
     candidates.sort(key=lambda c: (not c["identifiable"], not c["reaches_held_out"],
                                    c["loo_rms"]))
+
+    stage_s["signatures"] = time.perf_counter() - t_stage
+    t_stage = time.perf_counter()
 
     # ---- 3. full re-calibration of the leading candidates
     verified = []
@@ -579,6 +586,8 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     def fits_within_noise(c: dict) -> bool:
         return _chi2_sf(chi2_verified(c), n_h) > 0.05
 
+    stage_s["verification"] = time.perf_counter() - t_stage
+    t_stage = time.perf_counter()
     # the best verified first, so that a rival is not refined once the best fits
     verified.sort(key=lambda c: c["verified"]["held_out_rms"])
     # the rows whose parameter sensitivities a refinement re-takes: all but the stacking ones
@@ -589,10 +598,13 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     for cand in verified if params else []:
         eff = EFFECTS[cand["effect"]]
         ticks_before = done[0]
+        t_cand = time.perf_counter()
+        rounds = 0
         for _ in range(refine_budget(cand)):
             a = cand["magnitude"]
             if a <= 0 or any(fits_within_noise(c) for c in verified):
                 break
+            rounds += 1
             theta = cand["verified"]["parameters"]
             th = np.array([theta[p] for p in params])
             m_here = model.updated(parameters=theta)
@@ -653,6 +665,9 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                                                theta2, prof)
         # the refinement steps this candidate did not take leave the count
         n_steps[0] -= 2 * refine_budget(cand) - (done[0] - ticks_before)
+        cand["refinement"] = {"rounds": rounds, "accepted": len(cand.get("refined_from", [])),
+                              "wall_s": time.perf_counter() - t_cand}
+    stage_s["refinement"] = time.perf_counter() - t_stage
 
     base_rms = rms(z0[ih])
     verdict, best, rivals, at_bound = "no unmodelled effect detected", None, [], False
@@ -714,6 +729,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         "settings": {"replicates": dict(settings.replicates), "seed": settings.seed,
                      "effects": effect_names, "ridge": settings.ridge},
         "wall_s": time.perf_counter() - t_start,
+        "stage_s": stage_s,
     }
     tick("report")
     return report
