@@ -123,6 +123,10 @@ def test_tiny_blind_benchmark_finds_the_flattening_and_blames_nothing_without_it
     assert flat["magnitude_recovered"] == pytest.approx(flat["magnitude"], rel=0.3)
     # once modelled, the held-out gap shrinks by at least half
     assert flat["held_out_rms_after"] <= 0.5 * flat["held_out_rms_before"]
+    # the flattening leaves a gap beyond noise in the data, the no-effect draw none
+    assert flat["baseline_p"] < 0.01 < cases["none"]["baseline_p"]
+    assert (result["gap_seen"], result["gap_seen_correct"]) == (1, 1)
+    assert result["gap_not_seen"] == ["none"]
 
 
 def test_a_synthetic_observation_states_the_noise_its_mean_carries(monkeypatch):

@@ -252,14 +252,21 @@ def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",
             progress(f"case {i}: {truth or 'none'} -> {named or 'none'}",
                      (to_run.index(i) + 1) / len(to_run))
         if checkpoint is not None:
-            checkpoint(_result(suite, seed, n_cases, rows, t0))
-    return _result(suite, seed, n_cases, rows, t0)
+            checkpoint(_result(suite, seed, n_cases, rows, t0, settings.name_p))
+    return _result(suite, seed, n_cases, rows, t0, settings.name_p)
 
 
-def _result(suite: str, seed: int, n_cases: int, rows: list[dict], t0: float) -> dict:
+def _result(suite: str, seed: int, n_cases: int, rows: list[dict], t0: float,
+            name_p: float) -> dict:
+    # beside top-1: the cases whose synthetic data held a gap beyond noise (the re-calibrated
+    # baseline's held-out p below the naming bar). Where the data do not, "none detected" is
+    # all any diagnosis of them can say, whatever effect made them
+    seen = [r for r in rows if r["baseline_p"] is not None and r["baseline_p"] < name_p]
     return {"kind": "gap_benchmark", "suite": suite, "seed": seed, "n_cases": n_cases,
             "cases_done": len(rows), "top1_correct": sum(r["correct"] for r in rows),
-            "cases": list(rows), "wall_s": time.perf_counter() - t0}
+            "gap_seen": len(seen), "gap_seen_correct": sum(r["correct"] for r in seen),
+            "gap_not_seen": [r["effect"] for r in rows if r not in seen],
+            "name_p": name_p, "cases": list(rows), "wall_s": time.perf_counter() - t0}
 
 
 def table_markdown(result: dict) -> str:
@@ -276,4 +283,9 @@ def table_markdown(result: dict) -> str:
                      f"{r['wall_s']:.0f} |")
     lines.append(f"\ntop-1 correct: {result['top1_correct']} of {result['cases_done']} "
                  f"(suite `{result['suite']}`, seed {result['seed']})")
+    if "gap_seen" in result:
+        lines.append(f"\nof the {result['gap_seen']} cases whose data hold a gap beyond noise "
+                     f"(baseline held-out p < {result['name_p']:g}), "
+                     f"{result['gap_seen_correct']} named correctly; the data of the others "
+                     f"are consistent with the baseline ({', '.join(result['gap_not_seen'])})")
     return "\n".join(lines)
