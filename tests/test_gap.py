@@ -528,6 +528,8 @@ def test_an_effect_the_fit_turned_off_is_not_simulated_again(monkeypatch):
                          DiagnosisSettings(effects=["lift_speed"], mc_draws=20))
     (lift,) = report["which"]["candidates"]
     assert lift["magnitude"] == 0.0 and report["which"]["best"] is None
+    # 10 deg per m/s against some 0.3 deg of noise: a lift within its range would show
+    assert report["which"]["blind_to"] == []
     baseline_rms = report["how_far"]["held_out_rms_before"]
     assert lift["verified"]["held_out_rms"] == baseline_rms
     # as given, one sensitivity (e nut-steel), the re-calibrated baseline, the signature:
@@ -573,3 +575,20 @@ def test_a_refinement_retakes_no_stacking_sensitivity_to_the_parameters(monkeypa
     assert lift["refinement"]["accepted"] == len(lift["refined_from"])
     assert set(report["stage_s"]) == {"where", "signatures", "verification", "refinement"}
     assert sum(report["stage_s"].values()) <= report["wall_s"]
+
+
+def test_none_detected_names_the_effects_the_observations_cannot_show(monkeypatch):
+    """An effect that moves no held-out observable anywhere in its range (stand-in: the angle
+    reads 40 deg whatever the lift) cannot be told from the baseline by any diagnosis; the
+    verdict "none detected" says so by name rather than implying it was ruled out."""
+    import engine.gap.diagnose as dg
+
+    monkeypatch.setattr(dg, "evaluate", stand_in_evaluate(lambda m: 40.0, angle_sd=0.2))
+    e = STUDY_MEASURED["nut-steel.restitution"]
+    obs = [Observation("drop.restitution", {"plate": "steel"}, 0.8 * e, 0.022, 20),
+           Observation("stacking.angle", {"preset": "quick"}, 40.1, 0.535, 20)]
+    report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)),
+                         DiagnosisSettings(effects=["lift_speed", "lever"], mc_draws=20))
+    which = report["which"]
+    assert which["best"] is None and which["blind_to"] == ["lever", "lift_speed"]
+    assert "cannot show lever, lift_speed" in which["verdict"]

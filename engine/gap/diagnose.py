@@ -301,6 +301,13 @@ def _solve_recal(J: np.ndarray, r: np.ndarray, w: np.ndarray, ridge: np.ndarray)
     return np.linalg.solve(A, J.T @ (w * r))
 
 
+def _blind(cand: dict, eff: Effect) -> bool:
+    """Whether no held-out observable detects the candidate's effect anywhere in its range."""
+    top = 1.0 if eff.categorical else eff.bounds[1]
+    found = [v for v in cand.get("smallest_detectable", {}).values() if v is not None]
+    return not any(v <= top for v in found)
+
+
 def diagnose(observations: Sequence[Observation], model: BenchModel,
              settings: DiagnosisSettings | None = None,
              progress: Progress | None = None) -> dict:
@@ -707,6 +714,15 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     else:
         verdict = ("gap not explained: no candidate is identifiable from these observations "
                    f"(held-out RMS {base_rms:.2f}, p {p_base:.2g})")
+    # the effects these observations cannot show at any magnitude in their range: on every
+    # held-out observable the smallest detectable magnitude lies beyond the range (a switch:
+    # beyond on). "None detected" says nothing of them (on `quick` the two angle methods
+    # agree within 0.3 deg, and a lift 0.05 m/s faster moves the angle by about as much)
+    blind = sorted(c["effect"] for c in candidates if _blind(c, EFFECTS[c["effect"]]))
+    if best is None and blind and n_h:
+        verdict += (f"; these observations cannot show {', '.join(blind)} at any magnitude "
+                    "in its range (smallest detectable beyond it on every held-out "
+                    "observable)")
     report = {
         "kind": "gap_diagnosis",
         "observations": [o.to_dict() for o in obs],
@@ -718,6 +734,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                   "magnitude": best["magnitude"] if best else None,
                   "magnitude_at_bound": at_bound,
                   "baseline_held_out_chi2": chi2_base, "baseline_p": p_base,
+                  "blind_to": blind,
                   "candidates": candidates},
         "how_far": {
             "held_out_rms_before": base_rms,
