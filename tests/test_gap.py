@@ -592,3 +592,30 @@ def test_none_detected_names_the_effects_the_observations_cannot_show(monkeypatc
     which = report["which"]
     assert which["best"] is None and which["blind_to"] == ["lever", "lift_speed"]
     assert "cannot show lever, lift_speed" in which["verdict"]
+
+
+def test_the_gate_counts_the_shared_calibration_error_once(monkeypatch):
+    """Held-out rows that read the same re-calibrated parameter share its error: three drops
+    from other heights move together with the calibration drop's lab noise. Stand-in: every
+    drop reads 0.8 of e nut-steel with no seed noise, the calibration drop is known to a third
+    of the held-out ones' precision, and the lab's means scatter by their stated noise about
+    the truth. Over 300 labs the gate's chi-square (the covariance taken whole) exceeds its
+    5 % point in 5 +- 3.2 % of them (2.5 binomial sigma; 6.0 % here); with the rows counted as
+    independent the common part enters three times and the rate is 9.7 %."""
+    import engine.gap.diagnose as dg
+
+    monkeypatch.setattr(dg, "evaluate", stand_in_evaluate(lambda m: 40.0, angle_sd=0.2,
+                                                          drop_sd=0.0))
+    e = STUDY_MEASURED["nut-steel.restitution"]
+    rng = np.random.default_rng(11)
+    sd, n = 0.022, 20
+    conds = [{"plate": "steel"}] + [{"plate": "steel", "height_m": h} for h in (0.05, 0.1, 0.15)]
+    settings = DiagnosisSettings(effects=["lift_speed"], mc_draws=5,
+                                 calibrate=("drop.restitution[plate=steel]",))
+    hits = 0
+    for _ in range(300):
+        obs = [Observation("drop.restitution", c, 0.8 * e + rng.normal(0, s / n ** 0.5), s, n)
+               for c, s in zip(conds, (3 * sd, sd, sd, sd), strict=True)]
+        report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)), settings)
+        hits += report["which"]["baseline_p"] < 0.05
+    assert abs(hits / 300 - 0.05) <= 0.032

@@ -483,7 +483,18 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     rng = np.random.default_rng(seeded(seed, "mc"))
     chi2_base = float(np.sum(z0[ih] ** 2))
     n_h = int(ih.size)
-    p_base = _chi2_sf(chi2_base, n_h) if n_h else 1.0
+    # the gate's chi-square takes the held-out residuals' covariance whole: the re-calibrated
+    # parameters' error is shared by every held-out row that depends on them (J_h Cov J_h'),
+    # so the three loaded slides, which all read mu_s nut-steel as the light slide fitted it,
+    # move together with the light slide's lab noise. Counted as independent, that common
+    # part entered three times, and one no-effect draw of the `steel` suite (seed 100, case
+    # 5) read p 0.017 on the diagonal sum
+    chi2_gate = chi2_base
+    if n_h and params:
+        r_h = (y - s0)[ih]
+        C_h = np.diag(lab_se[ih] ** 2 + se0[ih] ** 2) + J[ih] @ cov @ J[ih].T
+        chi2_gate = float(r_h @ np.linalg.solve(C_h, r_h))
+    p_base = _chi2_sf(chi2_gate, n_h) if n_h else 1.0
     # without held-out observables nothing can be attributed: the signatures are not taken
     for name in effect_names if ih.size else []:
         eff: Effect = EFFECTS[name]
@@ -683,7 +694,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         verdict = "no held-out observables: nothing to attribute"
     elif p_base > settings.name_p:
         verdict = ("no unmodelled effect detected: the held-out residuals of the re-calibrated "
-                   f"model are consistent with noise (chi2 {chi2_base:.1f}, {n_h} dof, "
+                   f"model are consistent with noise (chi2 {chi2_gate:.1f}, {n_h} dof, "
                    f"p {p_base:.2g})")
     elif ranked:
         top = ranked[0]
@@ -734,6 +745,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                   "magnitude": best["magnitude"] if best else None,
                   "magnitude_at_bound": at_bound,
                   "baseline_held_out_chi2": chi2_base, "baseline_p": p_base,
+                  "baseline_held_out_chi2_correlated": chi2_gate,
                   "blind_to": blind,
                   "candidates": candidates},
         "how_far": {
