@@ -728,7 +728,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     # the effects these observations cannot show at any magnitude in their range: on every
     # held-out observable the smallest detectable magnitude lies beyond the range (a switch:
     # beyond on). "None detected" says nothing of them (on `quick` the two angle methods
-    # agree within 0.3 deg, and a lift 0.05 m/s faster moves the angle by about as much)
+    # agree within 0.3 deg, so `angle_method` is one in every steel+stacking case of seed 8)
     blind = sorted(c["effect"] for c in candidates if _blind(c, EFFECTS[c["effect"]]))
     if best is None and blind and n_h:
         verdict += (f"; these observations cannot show {', '.join(blind)} at any magnitude "
