@@ -619,3 +619,102 @@ def test_the_gate_counts_the_shared_calibration_error_once(monkeypatch):
         report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)), settings)
         hits += report["which"]["baseline_p"] < 0.05
     assert abs(hits / 300 - 0.05) <= 0.032
+
+
+def _slope_effect(name: str = "slope") -> None:
+    """A stand-in effect that sets size_sd to its magnitude (the stand-in simulators below
+    read it as a shift of the drops from other heights, none of the 200 mm one)."""
+    register_effect(Effect(name, "stand-in", "-", 1.0, (0.0, 10.0),
+                           lambda m, a: m.updated(size_sd=a)), replace=True)
+
+
+def _drops_with_slope(slope_per_m: float, drop_sd: float = 0.0):
+    """Stand-in simulator: a drop from h reads (0.8 + size_sd x slope x (0.2 - h)) of e
+    nut-steel, so the 200 mm drop never sees the stand-in effect and the others do, more
+    the lower they start."""
+
+    def evaluate(model, observations, settings, seed, only=None, profiles=None):
+        e = model.resolved_parameters()["nut-steel.restitution"]
+        return {o.key: ((0.8 + model.size_sd * slope_per_m
+                         * (0.2 - float(o.conditions.get("height_m", 0.2)))) * e, drop_sd)
+                for o in observations if only is None or o.observable in only}
+
+    return evaluate
+
+
+def test_a_candidates_predicted_gain_with_no_effect_is_half_a_one_dof_chi_square(
+        monkeypatch):
+    """The gate's second arm reads the held-out chi-square drop a candidate's fit predicts.
+    With no effect in the lab and the residuals' covariance right, that drop is a one-dof
+    chi-square when the magnitude may take either sign, and half of one here (it cannot go
+    negative): over 300 no-effect labs it exceeds 2.71 (the one-dof 90 % point) in 5 % of
+    them, +- 3.2 % (2.5 binomial sigma). Stand-in: four drops, the 200 mm one calibrating e
+    to a third of the others' precision, a stand-in effect shifting the others."""
+    import engine.gap.diagnose as dg
+
+    monkeypatch.setattr(dg, "evaluate", _drops_with_slope(1.0))
+    _slope_effect()
+    try:
+        e = STUDY_MEASURED["nut-steel.restitution"]
+        rng = np.random.default_rng(12)
+        sd, n = 0.022, 20
+        conds = [{"plate": "steel"}] + [{"plate": "steel", "height_m": h}
+                                        for h in (0.05, 0.1, 0.15)]
+        settings = DiagnosisSettings(effects=["slope"], mc_draws=5,
+                                     calibrate=("drop.restitution[plate=steel]",))
+        gains = []
+        for _ in range(300):
+            obs = [Observation("drop.restitution", c, 0.8 * e + rng.normal(0, s / n ** 0.5),
+                               s, n) for c, s in zip(conds, (3 * sd, sd, sd, sd), strict=True)]
+            report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)), settings)
+            gains.append(report["which"]["candidates"][0]["predicted_gain"])
+    finally:
+        EFFECTS.pop("slope")
+    gains = np.array(gains)
+    assert gains.min() >= -1e-9
+    assert abs(np.mean(gains > 2.71) - 0.05) <= 0.032
+
+
+def test_a_gap_along_one_candidates_signature_is_looked_into_under_the_omnibus_bar(
+        monkeypatch):
+    """Eight held-out drops, one of which (from 50 mm) the lab reads low by what puts the
+    baseline's held-out chi-square at 11.6: with eight dof its p is about 0.17, above the 0.01
+    bar, but the one candidate whose signature lies along that drop predicts a chi-square
+    drop of all of it, above the naming bar of 9, so it is simulated and named. The same lab
+    without that candidate in the request is not looked into."""
+    import engine.gap.diagnose as dg
+
+    def evaluate(model, observations, settings, seed, only=None, profiles=None):
+        e = model.resolved_parameters()["nut-steel.restitution"]
+        return {o.key: ((0.8 - 0.01 * model.size_sd * (o.conditions.get("height_m") == 0.05))
+                        * e, 0.0)
+                for o in observations if only is None or o.observable in only}
+
+    monkeypatch.setattr(dg, "evaluate", evaluate)
+    _slope_effect("low_drop")
+    e = STUDY_MEASURED["nut-steel.restitution"]
+    heights = (0.05, 0.08, 0.11, 0.14, 0.17, 0.25, 0.3, 0.35)
+    settings = DiagnosisSettings(effects=["low_drop"], mc_draws=20, ridge=0.0,
+                                 calibrate=("drop.restitution[plate=steel]",))
+
+    def lab(low: float) -> list[Observation]:
+        return [Observation("drop.restitution", {"plate": "steel"}, 0.8 * e, 0.022, 20)] + [
+            Observation("drop.restitution", {"plate": "steel", "height_m": h},
+                        0.8 * e - (low if h == 0.05 else 0.0), 0.022, 20) for h in heights]
+
+    model = BenchModel(parameters=dict(STUDY_MEASURED))
+    try:
+        # the chi-square is quadratic in the 50 mm drop's shortfall: scale a probe's
+        probe = dg.diagnose(lab(0.01), model, settings)["which"]
+        low = 0.01 * np.sqrt(11.6 / probe["baseline_held_out_chi2_correlated"])
+        report = dg.diagnose(lab(low), model, settings)
+        without = dg.diagnose(lab(low), model,
+                              DiagnosisSettings(**{**settings.__dict__, "effects": []}))
+    finally:
+        EFFECTS.pop("low_drop")
+    which = report["which"]
+    assert which["baseline_held_out_chi2_correlated"] == pytest.approx(11.6)
+    assert 0.1 < which["baseline_p"] < 0.25
+    assert which["best_predicted_gain"] == pytest.approx(11.6, rel=0.05)
+    assert which["gated"] and which["best"] == "low_drop"
+    assert not without["which"]["gated"] and without["which"]["best"] is None

@@ -231,6 +231,10 @@ def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",
             "baseline_z": {o["key"]: o["z_recalibrated"] for o in report["where"]["observables"]
                            if o["role"] == "held_out"},
             "baseline_p": report["which"]["baseline_p"],
+            # the gate's other arm: the best held-out chi-square drop a candidate's fit
+            # predicts, and whether the case went on to simulate candidates
+            "best_predicted_gain": report["which"].get("best_predicted_gain"),
+            "gated": report["which"].get("gated"),
             # where the case's time went: the diagnosis's stages, and each verified
             # candidate's refinement (rounds tried, steps accepted, seconds)
             "stage_s": dict(report.get("stage_s", {})),
@@ -243,6 +247,7 @@ def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",
             # detects, and (when it was simulated) its verified held-out error
             "candidates": [{**{k: c.get(k) for k in ("effect", "identifiable", "magnitude",
                                                      "loo_rms", "evidence_bic",
+                                                     "predicted_gain",
                                                      "smallest_detectable")},
                             "verified_held_out_rms": (c["verified"]["held_out_rms"]
                                                       if "verified" in c else None)}
@@ -258,10 +263,17 @@ def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",
 
 def _result(suite: str, seed: int, n_cases: int, rows: list[dict], t0: float,
             name_p: float) -> dict:
-    # beside top-1: the cases whose synthetic data held a gap beyond noise (the re-calibrated
-    # baseline's held-out p below the naming bar). Where the data do not, "none detected" is
-    # all any diagnosis of them can say, whatever effect made them
-    seen = [r for r in rows if r["baseline_p"] is not None and r["baseline_p"] < name_p]
+    # beside top-1: the cases whose synthetic data held a gap beyond noise (the diagnosis's
+    # gate: the re-calibrated baseline's held-out p below the naming bar, or since session 23
+    # a candidate's predicted chi-square drop above the naming bar; rows from before read
+    # the p alone). Where the data do not, "none detected" is all any diagnosis of them can
+    # say, whatever effect made them
+    def seen_in(r: dict) -> bool:
+        if r.get("gated") is not None:
+            return bool(r["gated"])
+        return r["baseline_p"] is not None and r["baseline_p"] < name_p
+
+    seen = [r for r in rows if seen_in(r)]
     return {"kind": "gap_benchmark", "suite": suite, "seed": seed, "n_cases": n_cases,
             "cases_done": len(rows), "top1_correct": sum(r["correct"] for r in rows),
             "gap_seen": len(seen), "gap_seen_correct": sum(r["correct"] for r in seen),
@@ -285,7 +297,8 @@ def table_markdown(result: dict) -> str:
                  f"(suite `{result['suite']}`, seed {result['seed']})")
     if "gap_seen" in result:
         lines.append(f"\nof the {result['gap_seen']} cases whose data hold a gap beyond noise "
-                     f"(baseline held-out p < {result['name_p']:g}), "
+                     f"(baseline held-out p < {result['name_p']:g}, or a "
+                     f"candidate predicting a held-out chi2 drop above the naming bar), "
                      f"{result['gap_seen_correct']} named correctly; the data of the others "
                      f"are consistent with the baseline ({', '.join(result['gap_not_seen'])})")
     return "\n".join(lines)

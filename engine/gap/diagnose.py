@@ -28,8 +28,12 @@ Method (every number from the simulator; a linear surrogate only chooses where t
    magnitude and the re-calibrated parameters is simulated; the verified held-out error
    (before / after) decides, and the surrogate error is the verified minus the predicted.
    "No unmodelled effect detected" when the baseline's held-out residuals are consistent with
-   noise (chi-square p > 0.01; then no candidate is simulated, as none could be named) or no
-   candidate beats the baseline by more than its noise.
+   noise (chi-square p > 0.01 with their covariance taken whole, and no candidate's fit
+   predicting a chi-square drop above the naming bar of 9; then no candidate is simulated,
+   as none could be named) or no verified candidate beats the baseline by more than its
+   noise. Every held-out chi-square (the gate's, a candidate's fit, a verified candidate's)
+   takes the residuals' covariance whole: lab and seed noise per row, and the error of the
+   re-calibrated parameters that the rows share.
 
 Why this module is longer than 500 lines: the diagnosis is one procedure (where, which, how
 far) over shared arrays (observations, Jacobian, weights); its steps are functions here,
@@ -420,14 +424,25 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     # noise of the calibration observations, mapped through the fit (J_h Cov J_h', its
     # diagonal); without it a model with no unmodelled effect reads a held-out chi-square
     # above its degrees of freedom. The calibration rows are fitted, not predicted: none.
+    # held-out rows that read the same parameter share its error: the covariance taken
+    # whole (C_par) wherever a chi-square is formed, its diagonal (par_var) in each row's z
+    C_par = J[ih] @ cov @ J[ih].T if params and ih.size else np.zeros((ih.size, ih.size))
     par_var = np.zeros(len(keys))
-    if params and ih.size:
-        par_var[ih] = np.einsum("ij,jk,ik->i", J[ih], cov, J[ih])
+    par_var[ih] = np.diag(C_par)
     held_noise = np.sqrt(lab_se**2 + par_var)  # what a held-out reading is known to, less seeds
 
     def z_of(s: np.ndarray, se: np.ndarray) -> np.ndarray:
         """Standardised residuals of a simulated model at re-calibrated parameters."""
         return (y - s) / np.sqrt(lab_se**2 + se**2 + par_var)
+
+    def chi2_held(s: np.ndarray, se: np.ndarray) -> float:
+        """Held-out chi-square of a simulated model at re-calibrated parameters, with the
+        residuals' covariance taken whole: lab and seed noise per row, and the parameters'
+        error they share (J_h Cov J_h')."""
+        if not ih.size:
+            return 0.0
+        r_h = (y - s)[ih]
+        return float(r_h @ np.linalg.solve(np.diag(lab_se[ih]**2 + se[ih]**2) + C_par, r_h))
 
     z_given = (y - s_given) / np.sqrt(lab_se**2 + se_given**2)
     z0 = z_of(s0, se0)
@@ -463,11 +478,13 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         "held_out_rms_recalibrated": rms(z0[ih]),
     }
 
-    def verified_record(zv: np.ndarray, sv: np.ndarray, predicted: np.ndarray,
+    def verified_record(sv: np.ndarray, sev: np.ndarray, predicted: np.ndarray,
                         theta: dict[str, float], profiles: dict | None = None) -> dict:
-        """A simulated candidate: its standardised residuals, simulated values, the error of
-        the surrogate that chose it, its parameters and its pile profiles."""
+        """A simulated candidate: its standardised residuals, held-out chi-square, simulated
+        values, the error of the surrogate that chose it, its parameters and pile profiles."""
+        zv = z_of(sv, sev)
         return {"held_out_rms": rms(zv[ih]), "calibration_rms": rms(zv[ic]),
+                "held_out_chi2": chi2_held(sv, sev),
                 "pile_profiles": dict(profiles or {}),
                 "z": {k: float(zv[i]) for k, i in idx.items()},
                 "simulated": {k: float(sv[i]) for k, i in idx.items()},
@@ -489,11 +506,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     # move together with the light slide's lab noise. Counted as independent, that common
     # part entered three times, and one no-effect draw of the `steel` suite (seed 100, case
     # 5) read p 0.017 on the diagonal sum
-    chi2_gate = chi2_base
-    if n_h and params:
-        r_h = (y - s0)[ih]
-        C_h = np.diag(lab_se[ih] ** 2 + se0[ih] ** 2) + J[ih] @ cov @ J[ih].T
-        chi2_gate = float(r_h @ np.linalg.solve(C_h, r_h))
+    chi2_gate = chi2_held(s0, se0)
     p_base = _chi2_sf(chi2_gate, n_h) if n_h else 1.0
     # without held-out observables nothing can be attributed: the signatures are not taken
     for name in effect_names if ih.size else []:
@@ -508,7 +521,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                 S[idx[k]] = (m - base[k][0]) / a_probe
                 S_se[idx[k]] = math.hypot(se, base[k][1]) / a_probe
         tick(f"signature of {name}")
-        cand = _fit_candidate(eff, S, S_se, y, s_given, se_given, lab_se, par_var, J, w,
+        cand = _fit_candidate(eff, S, S_se, y, s_given, se_given, lab_se, C_par, J, w,
                               ridge, ic, ih, params, settings, rng)
         cand["parameters"] = {p: given[p] + cand["parameter_change"][p] for p in params}
         pred_vector = cand.pop("predicted_vector")
@@ -555,10 +568,19 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     by_evidence = sorted([c for c in candidates if c["identifiable"]],
                          key=lambda c: -c["evidence_bic"])
     pool += [c for c in by_evidence[:N_EVIDENCE] if c not in pool]
-    # a baseline that fits the held-out observations within noise leaves nothing to
-    # attribute: the verdict cannot name a candidate, so none is simulated (in a blind case
-    # with no effect, seed 4's case 0, they took about two thirds of its 33-36 min)
-    if p_base > settings.name_p:
+    # the gate: a candidate is simulated where the baseline's held-out residuals lie beyond
+    # noise as a whole (p below name_p), or where one candidate's fit predicts a held-out
+    # chi-square drop beyond the naming bar. An effect whose signature lies along one
+    # direction is diluted in the n_h-dof omnibus test: seed 9's cohesion case (three loaded
+    # slides at z -1.5, -2.1, -2.8) read p 0.022 there. With no effect the predicted drop of
+    # one candidate is at most chi2 with 1 dof, above 9 with probability 0.0027 / 2 (the
+    # magnitude cannot go negative). A baseline that passes neither leaves nothing to
+    # attribute: no candidate is simulated (in a blind case with no effect, seed 4's case 0,
+    # they took about two thirds of its 33-36 min)
+    best_predicted_gain = max((c["predicted_gain"] for c in pool), default=0.0)
+    gated = bool(n_h) and (p_base <= settings.name_p
+                           or best_predicted_gain > settings.detect_chi2)
+    if not gated:
         pool = []
 
     def refine_budget(c: dict) -> int:
@@ -576,14 +598,13 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
             # the fit turned the effect off and re-calibrated as the baseline did: the model is
             # the re-calibrated baseline, already simulated with these seeds (in seed 6's
             # flattened case two such verifications read the baseline's RMS to the last digit)
-            sv, zv, prof = s0, z0, profiles0
+            sv, sev, prof = s0, se0, profiles0
         else:
             prof = {}
             v = evaluate(m_eff, obs, settings, seed, profiles=prof)
             sv, sev = _arr(v, keys, 0), _arr(v, keys, 1)
-            zv = z_of(sv, sev)
         cand["verified"] = verified_record(
-            zv, sv, np.array([cand["predicted"][k] for k in keys]), theta, prof)
+            sv, sev, np.array([cand["predicted"][k] for k in keys]), theta, prof)
         verified.append(cand)
         tick(f"full re-calibration with {eff.name}")
 
@@ -599,7 +620,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     # rivals could only fit them to noise too (in seed 6's cohesion case, cohesion verified
     # at p 0.085 and four refinement rounds of two rivals took 500 s of its 1427 s)
     def chi2_verified(c: dict) -> float:
-        return n_h * c["verified"]["held_out_rms"] ** 2
+        return c["verified"]["held_out_chi2"]
 
     def fits_within_noise(c: dict) -> bool:
         return _chi2_sf(chi2_verified(c), n_h) > 0.05
@@ -607,7 +628,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     stage_s["verification"] = time.perf_counter() - t_stage
     t_stage = time.perf_counter()
     # the best verified first, so that a rival is not refined once the best fits
-    verified.sort(key=lambda c: c["verified"]["held_out_rms"])
+    verified.sort(key=chi2_verified)
     # the rows whose parameter sensitivities a refinement re-takes: all but the stacking ones
     local = np.array([i for i, k in enumerate(keys)
                       if by_key[k].observable not in STACKING_MEASURES], dtype=int)
@@ -649,7 +670,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
             # the local model in the fit's terms: s(a', th') = s0' + a' S + J (th' - given)
             s0_loc = v0 - a * S_loc - J_loc @ (th - np.array([given[p] for p in params]))
             refit = _fit_candidate(eff, S_loc, S_loc_se, y, s0_loc, se_given, lab_se,
-                                   par_var, J_loc, w, ridge, ic, ih, params, settings, rng)
+                                   C_par, J_loc, w, ridge, ic, ih, params, settings, rng)
             # the step, halved up to twice while it does not lower the held-out error (the
             # local model holds only near the point)
             d_a = refit["magnitude"] - a
@@ -669,7 +690,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                 # better on the held-out observations and still re-calibrated: the
                 # calibration observations fitted to within noise (or no worse than before)
                 cal_ok = rms(zv2[ic]) <= max(2.0, cand["verified"]["calibration_rms"])
-                if cal_ok and rms(zv2[ih]) < cand["verified"]["held_out_rms"]:
+                if cal_ok and chi2_held(sv2, sev2) < chi2_verified(cand):
                     accepted = True
                     break
             tick(f"refinement step with {eff.name}")
@@ -679,7 +700,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
             cand["magnitude"] = a2
             cand["magnitude_sd"] = refit["magnitude_sd"]
             cand["parameters"] = theta2
-            cand["verified"] = verified_record(zv2, sv2, np.array(refit["predicted_vector"]),
+            cand["verified"] = verified_record(sv2, sev2, np.array(refit["predicted_vector"]),
                                                theta2, prof)
         # the refinement steps this candidate did not take leave the count
         n_steps[0] -= 2 * refine_budget(cand) - (done[0] - ticks_before)
@@ -689,16 +710,17 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
 
     base_rms = rms(z0[ih])
     verdict, best, rivals, at_bound = "no unmodelled effect detected", None, [], False
-    ranked = sorted(verified, key=lambda c: c["verified"]["held_out_rms"])
+    ranked = sorted(verified, key=chi2_verified)
     if n_h == 0:
         verdict = "no held-out observables: nothing to attribute"
-    elif p_base > settings.name_p:
+    elif not gated:
         verdict = ("no unmodelled effect detected: the held-out residuals of the re-calibrated "
                    f"model are consistent with noise (chi2 {chi2_gate:.1f}, {n_h} dof, "
-                   f"p {p_base:.2g})")
+                   f"p {p_base:.2g}; no candidate predicts a chi2 drop above "
+                   f"{settings.detect_chi2:g})")
     elif ranked:
         top = ranked[0]
-        gain = chi2_base - chi2_verified(top)
+        gain = chi2_gate - chi2_verified(top)
         if gain > settings.detect_chi2 and top["verified"]["held_out_rms"] < base_rms - \
                 2.0 * top["loo_rms_sd"]:
             best = top
@@ -714,7 +736,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
             # to be named over the baseline: these observations do not tell them apart
             rivals = [c["effect"] for c in ranked[1:]
                       if chi2_verified(c) - chi2_verified(top) <= settings.detect_chi2
-                      and chi2_base - chi2_verified(c) > settings.detect_chi2]
+                      and chi2_gate - chi2_verified(c) > settings.detect_chi2]
             if rivals:
                 verdict += (f"; not told apart from {', '.join(rivals)} (verified held-out "
                             f"chi2 within {settings.detect_chi2:g})")
@@ -746,6 +768,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                   "magnitude_at_bound": at_bound,
                   "baseline_held_out_chi2": chi2_base, "baseline_p": p_base,
                   "baseline_held_out_chi2_correlated": chi2_gate,
+                  "best_predicted_gain": best_predicted_gain, "gated": gated,
                   "blind_to": blind,
                   "candidates": candidates},
         "how_far": {
@@ -764,54 +787,71 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     return report
 
 
-def _fit_candidate(eff: Effect, S, S_se, y, s0, se0, lab_se, par_var, J, w, ridge, ic, ih,
+def _fit_candidate(eff: Effect, S, S_se, y, s0, se0, lab_se, C_par, J, w, ridge, ic, ih,
                    params, settings: DiagnosisSettings, rng) -> dict:
-    """Magnitude minimising the held-out error with parameters re-calibrated on the
-    calibration observables (all linear around the re-calibrated baseline); ``par_var`` is
-    the held-out predictions' variance from the re-calibrated parameters' error."""
+    """Magnitude minimising the held-out chi-square with parameters re-calibrated on the
+    calibration observables (all linear around the re-calibrated baseline). ``C_par`` is the
+    held-out predictions' covariance from the re-calibrated parameters' error: the fit is a
+    generalised least squares over the held-out rows with it, and lab and seed noise per row.
+    The rows' standardised residuals (``held_out_rms``, leave-one-out) take its diagonal."""
+    par_var = np.zeros(len(y))
+    par_var[ih] = np.diag(C_par)
     sig = np.sqrt(lab_se**2 + se0**2 + par_var)
+    C = np.diag(lab_se[ih]**2 + se0[ih]**2) + C_par
     lo, hi = eff.bounds
+    n_h = int(ih.size)
+    W_all = np.linalg.inv(C)
+    # the held-out rows' positions within ih without each one (leave-one-out), and the
+    # inverse covariance of the rest
+    loo_pos = [np.array([u for u in range(n_h) if u != t], dtype=int) for t in range(n_h)]
+    W_loo = [np.linalg.inv(C[np.ix_(q, q)]) if q.size else np.zeros((0, 0)) for q in loo_pos]
 
-    def held_z(a: float, S_: np.ndarray, y_: np.ndarray, s_: np.ndarray) -> np.ndarray:
-        d = recal_fn_generic(J, y_ - s_ - a * S_, w, ridge, ic, params)
-        pred = s_ + a * S_ + (J @ d if params else 0.0)
-        return (y_ - pred) / sig
+    def resid(a: float, S_: np.ndarray, s_: np.ndarray) -> np.ndarray:
+        d = recal_fn_generic(J, y - s_ - a * S_, w, ridge, ic, params)
+        return y - (s_ + a * S_ + (J @ d if params else 0.0))
 
-    def best_a(S_, y_, s_, rows) -> float:
-        # z(a) is affine in a: z = z0 - a g; minimise sum over rows
-        z_0 = held_z(0.0, S_, y_, s_)
-        g = z_0 - held_z(1.0, S_, y_, s_)
-        gg = float(np.sum(g[rows] ** 2))
+    def best_a(S_, s_, pos, W) -> float:
+        # the held-out residual is affine in a: r = r0 - a g; minimise r' W r over pos
+        r_0 = resid(0.0, S_, s_)[ih][pos]
+        g = r_0 - resid(1.0, S_, s_)[ih][pos]
+        gg = float(g @ W @ g)
         if gg <= 0:
             return 0.0
-        return float(min(max(np.sum(z_0[rows] * g[rows]) / gg, lo), hi))
+        return float(min(max(float(g @ W @ r_0) / gg, lo), hi))
 
-    a_hat = best_a(S, y, s0, ih)
-    z_fit = held_z(a_hat, S, y, s0)
+    def chi2_at(a: float, S_, s_) -> float:
+        r = resid(a, S_, s_)[ih]
+        return float(r @ W_all @ r)
+
+    everything = np.arange(n_h)
+    a_hat = best_a(S, s0, everything, W_all)
+    z_fit = resid(a_hat, S, s0) / sig
     # leave-one-out over the held-out observables
     loo = []
-    for j in ih:
-        rows = ih[ih != j]
-        a_j = best_a(S, y, s0, rows) if rows.size else a_hat
-        loo.append(held_z(a_j, S, y, s0)[j])
+    for t, j in enumerate(ih):
+        a_j = best_a(S, s0, loo_pos[t], W_loo[t]) if loo_pos[t].size else a_hat
+        loo.append(resid(a_j, S, s0)[j] / sig[j])
     loo_rms = float(np.sqrt(np.mean(np.square(loo)))) if loo else math.nan
     # seed-noise uncertainty: redraw the simulated baseline and signature within their se
     draws_rms, draws_a = [], []
     for _ in range(settings.mc_draws):
         s_d = s0 + rng.standard_normal(s0.size) * se0
         S_d = S + rng.standard_normal(S.size) * S_se
-        a_d = best_a(S_d, y, s_d, ih)
+        a_d = best_a(S_d, s_d, everything, W_all)
         draws_a.append(a_d)
-        draws_rms.append(float(np.sqrt(np.mean(held_z(a_d, S_d, y, s_d)[ih] ** 2))))
+        draws_rms.append(float(np.sqrt(np.mean((resid(a_d, S_d, s_d) / sig)[ih] ** 2))))
     d = recal_fn_generic(J, y - s0 - a_hat * S, w, ridge, ic, params)
     theta0_delta = dict(zip(params, d.tolist(), strict=True))
-    n_h = int(ih.size)
-    chi2 = float(np.sum(z_fit[ih] ** 2))
+    chi2 = chi2_at(a_hat, S, s0)
     pred = s0 + a_hat * S + (J @ d if params else 0.0)
     return {
         "effect": eff.name, "magnitude": a_hat, "unit": eff.unit,
         "magnitude_sd": float(np.std(draws_a)),
         "held_out_rms": float(np.sqrt(np.mean(z_fit[ih] ** 2))) if n_h else math.nan,
+        "held_out_chi2": chi2,
+        # the held-out chi-square drop the fitted magnitude predicts (the linear model at
+        # magnitude 0 against it at the fit): with no effect, chi2 with 1 dof at most
+        "predicted_gain": chi2_at(0.0, S, s0) - chi2,
         "loo_rms": loo_rms, "loo_rms_sd": float(np.std(draws_rms)),
         "evidence_bic": -0.5 * chi2 - 0.5 * math.log(max(n_h, 1)),
         "parameter_change": theta0_delta,
