@@ -231,6 +231,7 @@ def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",
             "baseline_z": {o["key"]: o["z_recalibrated"] for o in report["where"]["observables"]
                            if o["role"] == "held_out"},
             "baseline_p": report["which"]["baseline_p"],
+            "baseline_held_out_chi2": report["which"].get("baseline_held_out_chi2_correlated"),
             # the gate's other arm: the best held-out chi-square drop a candidate's fit
             # predicts, and whether the case went on to simulate candidates
             "best_predicted_gain": report["which"].get("best_predicted_gain"),
@@ -250,7 +251,9 @@ def run_benchmark(n_cases: int = 8, seed: int = 0, suite: str = "steel",
                                                      "predicted_gain",
                                                      "smallest_detectable")},
                             "verified_held_out_rms": (c["verified"]["held_out_rms"]
-                                                      if "verified" in c else None)}
+                                                      if "verified" in c else None),
+                            "verified_held_out_chi2": (c["verified"].get("held_out_chi2")
+                                                       if "verified" in c else None)}
                            for c in report["which"]["candidates"]],
         })
         if progress is not None:
