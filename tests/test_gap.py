@@ -157,6 +157,23 @@ def test_a_synthetic_observation_states_the_noise_its_mean_carries(monkeypatch):
         assert np.std(v) == pytest.approx(1.0, abs=0.05), k
 
 
+def test_a_deterministic_tests_record_states_the_lab_sd_alone(monkeypatch):
+    """A glued group slides at the same tilt at every heading (the headings differ, the tilt
+    does not), so the simulated truth of the slide carries no seed error and its synthetic
+    record must state the lab's 0.028 exactly, not the diagnosis' floor of 0.003 under the
+    simulation's error (which made it 0.031 until session 23)."""
+    import engine.gap.benchmark as bm
+
+    monkeypatch.setitem(bm.SUITES, "_slides", (("slide.tan_tilt", {"plate": "steel"}, 0.028),
+                                               ("slide.tan_tilt", {"plate": "steel",
+                                                                   "load": 20.0}, 0.028)))
+    case = bm.Case(0, None, 0.0, dict(STUDY_MEASURED), 5)
+    obs = bm.synthesise(case, "_slides", DiagnosisSettings())
+    assert [o.sd for o in obs] == [0.028, 0.028]
+    # the lab's noise is drawn about the truth (tan 0.583 at mu_s 0.58): within 4 se of it
+    assert all(abs(o.mean - 0.5834) < 4 * 0.028 / np.sqrt(20) for o in obs)
+
+
 def test_a_case_run_alone_is_drawn_as_in_the_whole_run(monkeypatch):
     """--only-cases: the skipped cases are drawn all the same, so case 3 run alone has the
     effect, magnitude, parameters and seeds it has in a run of every case (stand-in

@@ -145,7 +145,9 @@ def synthesise(case: Case, suite: str, settings: DiagnosisSettings,
                                        nut_plate_replicates=settings.nut_plate_replicates * 2,
                                        standing_replicates=settings.standing_replicates * 2,
                                        jobs=settings.jobs)
-    sim = evaluate(true_model, obs, truth_settings, seed=case.seed + 7919)
+    # the truth's own seed error, unfloored: a deterministic test (the glued group slides at
+    # the same tilt at every heading) carries none, and its record states the lab's sd alone
+    sim = evaluate(true_model, obs, truth_settings, seed=case.seed + 7919, se_floor=False)
     rng = np.random.default_rng(seeded(case.seed, "lab noise"))
     out = []
     for o in obs:
@@ -162,7 +164,9 @@ def stated_sd(lab_sd: float, truth_se: float, n: int = LAB_N) -> float:
     drawn about (a real lab's mean scatters about its expectation alone; the synthetic one's
     expectation is itself a mean of seeds). Until session 21 the record stated the lab's sd
     alone, and the stacking angle's mean (8 seeds of sd about 3.7 deg: se 1.3) claimed the
-    lab's 0.12 deg."""
+    lab's 0.12 deg. ``truth_se`` is the replicates' own standard error, not the diagnosis'
+    floor under it: until session 23 the floor (0.003 on the slides and rolls) entered here
+    too, and a slide's record stated 0.031 where its mean carried the lab's 0.028."""
     return math.sqrt(lab_sd ** 2 + n * truth_se ** 2)
 
 

@@ -239,12 +239,14 @@ def _pool(jobs: int) -> ProcessPoolExecutor:
 def evaluate(model: BenchModel, observations: Sequence[Observation],
              settings: DiagnosisSettings, seed: int,
              only: set[str] | None = None,
-             profiles: dict[str, dict] | None = None) -> dict[str, tuple[float, float]]:
+             profiles: dict[str, dict] | None = None,
+             se_floor: bool = True) -> dict[str, tuple[float, float]]:
     """Simulate each observation's test: key -> (mean, standard error), same seeds for every
     model (common random numbers, so differences between models are not seed noise).
 
     ``profiles``, when given, receives the mean pile profile of each stacking condition set
-    (``mean_profile``), under the angle's key.
+    (``mean_profile``), under the angle's key. ``se_floor`` False gives the replicates' own
+    standard error (0 for a deterministic test) instead of the floored one.
 
     With ``settings.jobs`` > 1 the bench tests and the stacking scene's seeds run in that many
     processes; every unit has its own seed, so the result is the same as with one."""
@@ -289,7 +291,7 @@ def evaluate(model: BenchModel, observations: Sequence[Observation],
         profiles.update({key: mean_profile(p) for key, p in runs.items()})
     out = {}
     for key, r in per_obs.items():
-        floor = float(settings.sim_se_floor.get(r.observable, 0.003))
+        floor = float(settings.sim_se_floor.get(r.observable, 0.003)) if se_floor else 0.0
         se = r.sd / math.sqrt(r.n) if r.n > 1 and math.isfinite(r.sd) else 0.0
         out[key] = (r.mean, max(se, floor))
     return out
