@@ -735,3 +735,55 @@ def test_a_gap_along_one_candidates_signature_is_looked_into_under_the_omnibus_b
     assert which["best_predicted_gain"] == pytest.approx(11.6, rel=0.05)
     assert which["gated"] and which["best"] == "low_drop"
     assert not without["which"]["gated"] and without["which"]["best"] is None
+
+
+def test_a_surrogates_miss_at_the_baseline_is_not_a_candidates_predicted_gain(monkeypatch):
+    """The candidates' linear model starts from the simulated re-calibrated baseline, the one
+    the gate reads. Stand-in: the 50 mm drop reads 0.8 e + 3 (e - e_given)^2, curved in the
+    restitution, and the lab (no effect, no noise) holds the truth at e = 0.48 where the
+    given point is 0.32. Re-calibration on the 200 mm drop lands on 0.48 and fits every drop
+    exactly, but a line through the given point with the finite difference's slope misses the
+    50 mm drop by about 10 of its lab standard errors. A stand-in effect that moves that drop
+    alone must not read that miss as a predicted chi-square drop (anchored at the given
+    point, until session 24, it did)."""
+    import engine.gap.diagnose as dg
+
+    e_g = STUDY_MEASURED["nut-steel.restitution"]
+
+    def evaluate(model, observations, settings, seed, only=None, profiles=None):
+        e = model.resolved_parameters()["nut-steel.restitution"]
+        out = {}
+        for o in observations:
+            if only is not None and o.observable not in only:
+                continue
+            low = o.conditions.get("height_m") == 0.05
+            out[o.key] = ((0.8 + 0.1 * model.size_sd * low) * e
+                          + 3.0 * (e - e_g) ** 2 * low, 0.0)
+        return out
+
+    monkeypatch.setattr(dg, "evaluate", evaluate)
+    _slope_effect("low_drop")
+    e_true = 0.48
+    obs = [Observation("drop.restitution", {"plate": "steel"}, 0.8 * e_true, 0.022, 20)] + [
+        Observation("drop.restitution", {"plate": "steel", "height_m": h},
+                    0.8 * e_true + 3.0 * (e_true - e_g) ** 2 * (h == 0.05), 0.022, 20)
+        for h in (0.05, 0.1, 0.15)]
+    settings = DiagnosisSettings(effects=["low_drop"], mc_draws=5, ridge=0.0,
+                                 calibrate=("drop.restitution[plate=steel]",))
+    try:
+        report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)), settings)
+    finally:
+        EFFECTS.pop("low_drop")
+    where = {o["key"]: o for o in report["where"]["observables"]}
+    row = where["drop.restitution[height_m=0.05,plate=steel]"]
+    lab_se = 0.022 / 20 ** 0.5
+    # the line through the given point misses the re-calibrated drop by ~10 lab se
+    assert abs(row["surrogate_error"]) > 8 * lab_se
+    which = report["which"]
+    assert which["baseline_held_out_chi2_correlated"] == pytest.approx(0.0, abs=1e-6)
+    (cand,) = which["candidates"]
+    # the linear model at magnitude 0 is the simulated baseline: its chi-square is the gate's
+    assert cand["held_out_chi2"] + cand["predicted_gain"] == pytest.approx(
+        which["baseline_held_out_chi2_correlated"], abs=1e-6)
+    assert which["best_predicted_gain"] < 1e-6
+    assert not which["gated"] and which["best"] is None

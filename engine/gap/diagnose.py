@@ -500,6 +500,15 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     # ---- 2. which: signatures at the point as given (the calibrated point)
     candidates = []
     rng = np.random.default_rng(seeded(seed, "mc"))
+    # the candidates' linear model is anchored at the simulated re-calibrated baseline, the
+    # one the gate reads: s(a, delta) = s0 + a S + J (delta - delta0), written in the given
+    # point's coordinates. Anchored at the given point (s_given + J delta, until session 24)
+    # its magnitude 0 missed the simulated baseline by the surrogate's error, on the stacking
+    # rows mostly (J from chaotic piles), and that error was counted as a candidate's
+    # predicted drop: seed 10's cohesion case read 16.1 there against the gate's 12.3, a
+    # predicted drop of 11.4, and verified at a drop of 2.9
+    d0_used = np.array([theta0[p] - given[p] for p in params])
+    s_anchor = s0 - (J @ d0_used if params else 0.0)
     chi2_base = float(np.sum(z0[ih] ** 2))
     n_h = int(ih.size)
     # the gate's chi-square takes the held-out residuals' covariance whole: the re-calibrated
@@ -523,7 +532,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                 S[idx[k]] = (m - base[k][0]) / a_probe
                 S_se[idx[k]] = math.hypot(se, base[k][1]) / a_probe
         tick(f"signature of {name}")
-        cand = _fit_candidate(eff, S, S_se, y, s_given, se_given, lab_se, C_par, J, w,
+        cand = _fit_candidate(eff, S, S_se, y, s_anchor, se0, lab_se, C_par, J, w,
                               ridge, ic, ih, params, settings, rng)
         cand["parameters"] = {p: given[p] + cand["parameter_change"][p] for p in params}
         pred_vector = cand.pop("predicted_vector")
@@ -795,7 +804,9 @@ def _fit_candidate(eff: Effect, S, S_se, y, s0, se0, lab_se, C_par, J, w, ridge,
     calibration observables (all linear around the re-calibrated baseline). ``C_par`` is the
     held-out predictions' covariance from the re-calibrated parameters' error: the fit is a
     generalised least squares over the held-out rows with it, and lab and seed noise per row.
-    The rows' standardised residuals (``held_out_rms``, leave-one-out) take its diagonal."""
+    The rows' standardised residuals (``held_out_rms``, leave-one-out) take its diagonal.
+    ``s0`` (with its seed error ``se0``) is the linear model's value at the given parameters
+    and magnitude 0: s(a, delta) = s0 + a S + J delta, with delta counted from the given point."""
     par_var = np.zeros(len(y))
     par_var[ih] = np.diag(C_par)
     sig = np.sqrt(lab_se**2 + se0**2 + par_var)
