@@ -752,14 +752,10 @@ def test_a_surrogates_miss_at_the_baseline_is_not_a_candidates_predicted_gain(mo
 
     def evaluate(model, observations, settings, seed, only=None, profiles=None):
         e = model.resolved_parameters()["nut-steel.restitution"]
-        out = {}
-        for o in observations:
-            if only is not None and o.observable not in only:
-                continue
-            low = o.conditions.get("height_m") == 0.05
-            out[o.key] = ((0.8 + 0.1 * model.size_sd * low) * e
-                          + 3.0 * (e - e_g) ** 2 * low, 0.0)
-        return out
+        low = {o.key: o.conditions.get("height_m") == 0.05 for o in observations}
+        return {o.key: ((0.8 + 0.1 * model.size_sd * low[o.key]) * e
+                        + 3.0 * (e - e_g) ** 2 * low[o.key], 0.0)
+                for o in observations if only is None or o.observable in only}
 
     monkeypatch.setattr(dg, "evaluate", evaluate)
     _slope_effect("low_drop")
