@@ -411,6 +411,10 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
             out[p] = float(min(max(given[p] + dv, spec.low), spec.high))
         return out
 
+    def offset(theta: Mapping[str, float]) -> np.ndarray:
+        """Parameters as their change from the given point (clip_params' inverse)."""
+        return np.array([theta[p] - given[p] for p in params])
+
     delta0 = recal(np.zeros(len(keys)))
     theta0 = clip_params(delta0)
     model0 = model.updated(parameters=theta0)
@@ -507,8 +511,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     # rows mostly (J from chaotic piles), and that error was counted as a candidate's
     # predicted drop: seed 10's cohesion case read 16.1 there against the gate's 12.3, a
     # predicted drop of 11.4, and verified at a drop of 2.9
-    d0_used = np.array([theta0[p] - given[p] for p in params])
-    s_anchor = s0 - (J @ d0_used if params else 0.0)
+    s_anchor = s0 - (J @ offset(theta0) if params else 0.0)
     chi2_base = float(np.sum(z0[ih] ** 2))
     n_h = int(ih.size)
     # the gate's chi-square takes the held-out residuals' covariance whole: the re-calibrated
@@ -601,7 +604,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     for cand in pool:
         eff = EFFECTS[cand["effect"]]
         a = cand["magnitude"]
-        theta = clip_params(np.array([cand["parameters"][p] - given[p] for p in params]))
+        theta = clip_params(offset(cand["parameters"]))
         # a switch is verified on, whatever fraction of its signature the fit took (one below
         # one half used to be rounded off here, so its "verification" was the baseline)
         m_eff = eff.apply(model.updated(parameters=theta), 1.0 if eff.categorical else a)
@@ -657,6 +660,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
             rounds += 1
             theta = cand["verified"]["parameters"]
             th = np.array([theta[p] for p in params])
+            th_off = offset(theta)
             m_here = model.updated(parameters=theta)
             v0 = np.array([cand["verified"]["simulated"][k] for k in keys])
             lo, hi = eff.bounds
@@ -679,18 +683,17 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                 J_loc[local, j] = (_arr(vp, local_keys, 0) - v0[local]) / h
             tick(f"sensitivities with {eff.name}")
             # the local model in the fit's terms: s(a', th') = s0' + a' S + J (th' - given)
-            s0_loc = v0 - a * S_loc - J_loc @ (th - np.array([given[p] for p in params]))
+            s0_loc = v0 - a * S_loc - J_loc @ th_off
             refit = _fit_candidate(eff, S_loc, S_loc_se, y, s0_loc, se_given, lab_se,
                                    C_par, J_loc, w, ridge, ic, ih, params, settings, rng)
             # the step, halved up to twice while it does not lower the held-out error (the
             # local model holds only near the point)
             d_a = refit["magnitude"] - a
-            d_th = np.array([refit["parameter_change"][p] for p in params]) - \
-                (th - np.array([given[p] for p in params]))
+            d_th = np.array([refit["parameter_change"][p] for p in params]) - th_off
             accepted = False
             for frac in (1.0, 0.5, 0.25):
                 a2 = a + frac * d_a
-                theta2 = clip_params(th - np.array([given[p] for p in params]) + frac * d_th)
+                theta2 = clip_params(th_off + frac * d_th)
                 if a2 <= 0:
                     continue
                 prof = {}
