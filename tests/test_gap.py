@@ -783,3 +783,79 @@ def test_a_surrogates_miss_at_the_baseline_is_not_a_candidates_predicted_gain(mo
         which["baseline_held_out_chi2_correlated"], abs=1e-6)
     assert which["best_predicted_gain"] < 1e-6
     assert not which["gated"] and which["best"] is None
+
+
+def _noisy_angle_case(j_se: float):
+    """A calibration row reading a parameter p (sensitivity 1), a held-out bench row, and a
+    held-out angle whose finite-difference sensitivity to p reads -300 +- ``j_se`` (seed
+    noise: the angle does not depend on p). A stand-in effect shifts the calibration row by
+    0.5 and the bench row by 1 per unit, so re-calibrating for it lowers p by 0.5 a, which the
+    noisy sensitivity maps to +150 a on the angle. As in ``diagnose``, the linear model is
+    anchored at the re-calibrated baseline, simulated at p = the calibration row's reading."""
+    import engine.gap.diagnose as dg
+
+    eff = Effect("stand_in", "stand-in", "unit", 0.03, (0.0, 0.2), lambda m, a: m)
+    J = np.array([[1.0], [0.0], [-300.0]])
+    args = dict(S=np.array([0.5, 1.0, 0.0]), S_se=np.zeros(3), se0=np.array([0.0, 0.0, 1.0]),
+                lab_se=np.array([0.01, 0.01, 0.5]), C_par=np.zeros((2, 2)), J=J,
+                w=1.0 / np.array([0.01, 0.01, 0.5]) ** 2, ridge=np.zeros(1),
+                ic=np.array([0]), ih=np.array([1, 2]), params=["p"],
+                settings=DiagnosisSettings(mc_draws=1))
+
+    def fit(y, with_eiv=True, rng=None):
+        delta0 = np.array([y[0]])  # the re-calibrated baseline's parameter change
+        simulated = np.array([y[0], 0.0, 0.0])  # the baseline simulated there
+        eiv = dg._Eiv(np.array([[0.0], [0.0], [j_se]]), np.zeros(3),
+                      np.array([False, False, True]), delta0)
+        return dg._fit_candidate(eff, y=y, s0=simulated - J @ delta0,
+                                 rng=rng or np.random.default_rng(0),
+                                 eiv=eiv if with_eiv else None, **args)
+
+    return fit
+
+
+def test_a_held_out_row_whose_sensitivity_is_seed_noise_does_not_hold_the_fit_to_it():
+    """The lab: the effect at 0.03 with p lowered by 0.015 (calibration row unchanged, the
+    bench row 3 lab se high, the angle unchanged). Read as exact, the angle's noisy
+    sensitivity holds the magnitude at a third of it (seed 10's smoother: d angle / d e
+    nut-steel -71 +- 75 deg per unit). With its seed error (320) in the covariance the
+    magnitude is the weighted fit's fixed point, a = 0.03 / (1 + 150^2 sigma_b^2 / v(a))
+    with v(a) = 1.25 + (160 a)^2, and the predicted gain is the likelihood ratio: the chi-square
+    drop less the log-determinant's rise, both solved here independently."""
+    from scipy.optimize import brentq
+
+    fit = _noisy_angle_case(320.0)
+    y = np.array([0.0, 0.03, 0.0])
+    plain, eiv = fit(y, with_eiv=False), fit(y)
+    assert plain["magnitude"] == pytest.approx(0.03 / 2.8, rel=1e-9)  # held to the noise
+    sb2 = 0.01**2
+
+    def v(a):
+        return 1.25 + (160.0 * a) ** 2
+
+    a_star = brentq(lambda a: a - 0.03 / (1.0 + 150.0**2 * sb2 / v(a)), 1e-6, 0.2)
+    assert eiv["magnitude"] == pytest.approx(a_star, rel=1e-6)
+    assert 0.85 * 0.03 < eiv["magnitude"] < 0.03
+    gain = (9.0 + np.log(1.25)) - ((0.03 - a_star) ** 2 / sb2 + (150.0 * a_star) ** 2 / v(a_star)
+                                   + np.log(v(a_star)))
+    assert eiv["predicted_gain"] == pytest.approx(gain, rel=1e-6)
+    assert eiv["predicted_gain"] > plain["predicted_gain"] + 1.5
+    # a sensitivity without seed error is the plain fit
+    exact = _noisy_angle_case(0.0)(y)
+    assert exact["magnitude"] == pytest.approx(plain["magnitude"], rel=1e-12)
+    assert exact["predicted_gain"] == pytest.approx(plain["predicted_gain"], rel=1e-9)
+
+
+def test_the_noisy_rows_likelihood_ratio_with_no_effect_is_at_most_half_a_one_dof_chi_square():
+    """With no effect the gain is a likelihood ratio with the magnitude bounded at 0: half a
+    one-dof chi-square, or below it, since the variance it adds only costs. Over 400 no-effect
+    labs (rows drawn with their noise) it exceeds 2.71 in at most 5 % of them + 2.7 %
+    (2.5 binomial sigma). Where the reweighted fit's magnitude explains the lab worse than
+    none (the log-determinant's rise above the chi-square's drop), the fit is none."""
+    fit = _noisy_angle_case(320.0)
+    rng = np.random.default_rng(3)
+    sd = np.array([0.01, 0.01, np.sqrt(1.25)])
+    gains = np.array([fit(rng.standard_normal(3) * sd, rng=rng)["predicted_gain"]
+                      for _ in range(400)])
+    assert gains.min() >= -1e-9
+    assert np.mean(gains > 2.71) <= 0.05 + 0.027

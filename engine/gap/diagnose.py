@@ -512,6 +512,9 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     # predicted drop: seed 10's cohesion case read 16.1 there against the gate's 12.3, a
     # predicted drop of 11.4, and verified at a drop of 2.9
     s_anchor = s0 - (J @ offset(theta0) if params else 0.0)
+    # the rows whose finite differences are seed noise in good part (chaotic piles): there
+    # the linear model's own error joins the candidates' fits (``_Eiv``)
+    chaotic = np.array([by_key[k].observable in STACKING_MEASURES for k in keys], dtype=bool)
     chi2_base = float(np.sum(z0[ih] ** 2))
     n_h = int(ih.size)
     # the gate's chi-square takes the held-out residuals' covariance whole: the re-calibrated
@@ -536,7 +539,8 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                 S_se[idx[k]] = math.hypot(se, base[k][1]) / a_probe
         tick(f"signature of {name}")
         cand = _fit_candidate(eff, S, S_se, y, s_anchor, se0, lab_se, C_par, J, w,
-                              ridge, ic, ih, params, settings, rng)
+                              ridge, ic, ih, params, settings, rng,
+                              _Eiv(J_se, S_se, chaotic, offset(theta0)))
         cand["parameters"] = {p: given[p] + cand["parameter_change"][p] for p in params}
         pred_vector = cand.pop("predicted_vector")
         cand["predicted"] = {k: float(pred_vector[i]) for k, i in idx.items()}
@@ -685,7 +689,8 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
             # the local model in the fit's terms: s(a', th') = s0' + a' S + J (th' - given)
             s0_loc = v0 - a * S_loc - J_loc @ th_off
             refit = _fit_candidate(eff, S_loc, S_loc_se, y, s0_loc, se_given, lab_se,
-                                   C_par, J_loc, w, ridge, ic, ih, params, settings, rng)
+                                   C_par, J_loc, w, ridge, ic, ih, params, settings, rng,
+                                   _Eiv(J_se, S_loc_se, chaotic, th_off, a))
             # the step, halved up to twice while it does not lower the held-out error (the
             # local model holds only near the point)
             d_a = refit["magnitude"] - a
@@ -802,77 +807,164 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
 
 
 def _fit_candidate(eff: Effect, S, S_se, y, s0, se0, lab_se, C_par, J, w, ridge, ic, ih,
-                   params, settings: DiagnosisSettings, rng) -> dict:
+                   params, settings: DiagnosisSettings, rng, eiv: _Eiv | None = None) -> dict:
     """Magnitude minimising the held-out chi-square with parameters re-calibrated on the
     calibration observables (all linear around the re-calibrated baseline). ``C_par`` is the
     held-out predictions' covariance from the re-calibrated parameters' error: the fit is a
     generalised least squares over the held-out rows with it, and lab and seed noise per row.
     The rows' standardised residuals (``held_out_rms``, leave-one-out) take its diagonal.
     ``s0`` (with its seed error ``se0``) is the linear model's value at the given parameters
-    and magnitude 0: s(a, delta) = s0 + a S + J delta, with delta counted from the given point."""
+    and magnitude 0: s(a, delta) = s0 + a S + J delta, with delta counted from the given point.
+
+    ``eiv`` names the rows whose sensitivities are in good part seed noise (the stacking
+    rows): there the linear model's own error, which grows with the magnitude, joins the
+    covariance; the magnitude is fitted with each row weighted at the magnitude reached, and
+    its predicted gain is the likelihood ratio, the chi-square drop less the rise of the
+    log-determinant (``_Eiv``)."""
     par_var = np.zeros(len(y))
     par_var[ih] = np.diag(C_par)
-    sig = np.sqrt(lab_se**2 + se0**2 + par_var)
+    var0 = lab_se**2 + se0**2 + par_var
     C = np.diag(lab_se[ih]**2 + se0[ih]**2) + C_par
     lo, hi = eff.bounds
     n_h = int(ih.size)
+    logdet_C = float(np.linalg.slogdet(C)[1]) if n_h else 0.0
     W_all = np.linalg.inv(C)
     # the held-out rows' positions within ih without each one (leave-one-out), and the
-    # inverse covariance of the rest
+    # covariance of the rest with its inverse
     loo_pos = [np.array([u for u in range(n_h) if u != t], dtype=int) for t in range(n_h)]
-    W_loo = [np.linalg.inv(C[np.ix_(q, q)]) if q.size else np.zeros((0, 0)) for q in loo_pos]
-
-    def resid(a: float, S_: np.ndarray, s_: np.ndarray) -> np.ndarray:
-        d = recal_fn_generic(J, y - s_ - a * S_, w, ridge, ic, params)
-        return y - (s_ + a * S_ + (J @ d if params else 0.0))
-
-    def best_a(S_, s_, pos, W) -> float:
-        # the held-out residual is affine in a: r = r0 - a g; minimise r' W r over pos
-        r_0 = resid(0.0, S_, s_)[ih][pos]
-        g = r_0 - resid(1.0, S_, s_)[ih][pos]
-        gg = float(g @ W @ g)
-        if gg <= 0:
-            return 0.0
-        return float(min(max(float(g @ W @ r_0) / gg, lo), hi))
-
-    def chi2_at(a: float, S_, s_) -> float:
-        r = resid(a, S_, s_)[ih]
-        return float(r @ W_all @ r)
-
+    C_loo = [C[np.ix_(q, q)] for q in loo_pos]
+    W_loo = [np.linalg.inv(c) if c.size else np.zeros((0, 0)) for c in C_loo]
     everything = np.arange(n_h)
-    a_hat = best_a(S, s0, everything, W_all)
-    z_fit = resid(a_hat, S, s0) / sig
+
+    def line(S_: np.ndarray, s_: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The residual over all rows, affine in the magnitude (r(a) = r0 - a g, parameters
+        re-calibrated at each a), and the linear model's own variance at a (zero without
+        ``eiv``) as the coefficients of a quadratic in a."""
+        d0 = recal_fn_generic(J, y - s_, w, ridge, ic, params)
+        d1 = -recal_fn_generic(J, S_, w, ridge, ic, params)  # the re-calibration is linear
+        r0 = y - s_ - (J @ d0 if params else 0.0)
+        g = S_ + (J @ d1 if params else 0.0)
+        q = eiv.variance(d0, d1, S_) if eiv is not None else np.zeros((3, len(y)))
+        return r0, g, q
+
+    def nll(a, r0h, gh, qh, Ch) -> np.ndarray:
+        """Held-out chi-square and log-determinant at magnitudes ``a`` (an array), with
+        the linear model's variance at each added on the diagonal."""
+        a = np.atleast_1d(np.asarray(a, dtype=float))
+        r = r0h[None, :] - a[:, None] * gh[None, :]
+        v = qh[0][None, :] + 2.0 * a[:, None] * qh[1][None, :] + a[:, None] ** 2 * qh[2][None, :]
+        M = Ch[None, :, :] + np.einsum("gi,ij->gij", v, np.eye(len(r0h)))
+        chi2 = np.einsum("gi,gi->g", r, np.linalg.solve(M, r[..., None])[..., 0])
+        return chi2, np.linalg.slogdet(M)[1]
+
+    def best_a(S_, s_, pos, W, Cp) -> float:
+        r0, g, q = line(S_, s_)
+        ih_p = ih[pos]
+        r0h, gh = r0[ih_p], g[ih_p]
+        gg = float(gh @ W @ gh)
+        a_gls = float(min(max(float(gh @ W @ r0h) / gg, lo), hi)) if gg > 0 else 0.0
+        qh = q[:, ih_p]
+        if not np.any(qh):
+            return a_gls  # chi-square affine in a: the closed form
+        # the same fit with each row weighted by its variance at the magnitude reached, until
+        # the magnitude settles (iteratively reweighted). Not the likelihood's maximum: that
+        # would let a magnitude make its own prediction uncertain where the lab disagrees
+        # with it (a faster lift, wrong in sign, fitted at 0.125 m/s because its noisy
+        # signature then covered the 10 deg gap)
+        a = a_gls
+        for _ in range(100):
+            v = qh[0] + 2.0 * a * qh[1] + a * a * qh[2]
+            Wa = np.linalg.inv(Cp + np.diag(v))
+            gg = float(gh @ Wa @ gh)
+            a_new = float(min(max(float(gh @ Wa @ r0h) / gg, lo), hi)) if gg > 0 else 0.0
+            if abs(a_new - a) <= 1e-9 * (hi - lo):
+                a = a_new
+                break
+            a = a_new
+        # a magnitude that explains the lab worse than none by the likelihood (its rise of
+        # the log-determinant above its drop of the chi-square) is none
+        chi2, ld = nll(np.array([0.0, a]), r0h, gh, qh, Cp)
+        return a if chi2[1] + ld[1] < chi2[0] + ld[0] else 0.0
+
+    def at(a: float, S_, s_) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """Residual over all rows at a, the rows' variance (the diagonal), and the held-out
+        chi-square and log-determinant."""
+        r0, g, q = line(S_, s_)
+        v = q[0] + 2.0 * a * q[1] + a * a * q[2]
+        chi2, ld = nll(a, r0[ih], g[ih], q[:, ih], C) if n_h else (np.zeros(1), np.zeros(1))
+        return r0 - a * g, var0 + v, float(chi2[0]), float(ld[0])
+
+    a_hat = best_a(S, s0, everything, W_all, C)
+    r_hat, var_hat, chi2, ld_hat = at(a_hat, S, s0)
+    _, _, chi2_0, ld_0 = at(0.0, S, s0)
+    z_fit = r_hat / np.sqrt(var_hat)
     # leave-one-out over the held-out observables
     loo = []
     for t, j in enumerate(ih):
-        a_j = best_a(S, s0, loo_pos[t], W_loo[t]) if loo_pos[t].size else a_hat
-        loo.append(resid(a_j, S, s0)[j] / sig[j])
+        a_j = best_a(S, s0, loo_pos[t], W_loo[t], C_loo[t]) if loo_pos[t].size else a_hat
+        r_j, var_j, _, _ = at(a_j, S, s0)
+        loo.append(r_j[j] / math.sqrt(var_j[j]))
     loo_rms = float(np.sqrt(np.mean(np.square(loo)))) if loo else math.nan
     # seed-noise uncertainty: redraw the simulated baseline and signature within their se
     draws_rms, draws_a = [], []
     for _ in range(settings.mc_draws):
         s_d = s0 + rng.standard_normal(s0.size) * se0
         S_d = S + rng.standard_normal(S.size) * S_se
-        a_d = best_a(S_d, s_d, everything, W_all)
+        a_d = best_a(S_d, s_d, everything, W_all, C)
         draws_a.append(a_d)
-        draws_rms.append(float(np.sqrt(np.mean((resid(a_d, S_d, s_d) / sig)[ih] ** 2))))
+        r_d, var_d, _, _ = at(a_d, S_d, s_d)
+        draws_rms.append(float(np.sqrt(np.mean((r_d**2 / var_d)[ih]))))
     d = recal_fn_generic(J, y - s0 - a_hat * S, w, ridge, ic, params)
     theta0_delta = dict(zip(params, d.tolist(), strict=True))
-    chi2 = chi2_at(a_hat, S, s0)
     pred = s0 + a_hat * S + (J @ d if params else 0.0)
     return {
         "effect": eff.name, "magnitude": a_hat, "unit": eff.unit,
         "magnitude_sd": float(np.std(draws_a)),
         "held_out_rms": float(np.sqrt(np.mean(z_fit[ih] ** 2))) if n_h else math.nan,
         "held_out_chi2": chi2,
-        # the held-out chi-square drop the fitted magnitude predicts (the linear model at
-        # magnitude 0 against it at the fit): with no effect, chi2 with 1 dof at most
-        "predicted_gain": chi2_at(0.0, S, s0) - chi2,
+        # what the fitted magnitude gains over magnitude 0 in the linear model: the held-out
+        # chi-square drop (with ``eiv``, the likelihood ratio: the drop less the rise of the
+        # log-determinant). With no effect, chi2 with 1 dof at most
+        "predicted_gain": (chi2_0 + ld_0) - (chi2 + ld_hat),
         "loo_rms": loo_rms, "loo_rms_sd": float(np.std(draws_rms)),
-        "evidence_bic": -0.5 * chi2 - 0.5 * math.log(max(n_h, 1)),
+        # log-likelihood with the base covariance's log-determinant as its zero
+        "evidence_bic": -0.5 * (chi2 + ld_hat - logdet_C) - 0.5 * math.log(max(n_h, 1)),
         "parameter_change": theta0_delta,
         "predicted_vector": pred.tolist(),
     }
+
+
+@dataclass(frozen=True)
+class _Eiv:
+    """The linear model's own error where its sensitivities are seed noise in good part.
+
+    On the stacking rows the finite differences (the parameter sensitivities ``J_se``, a
+    candidate's signature ``S_se``) are taken between runs that diverge, a pile being chaotic,
+    so their seed error is about what independent runs give; on the bench tests common random
+    numbers make them far better than that bound, and they are left out (``rows`` marks the
+    rows taken). The linear model was simulated at the parameter change ``delta_ref`` and
+    magnitude ``a_ref``; away from there its prediction carries the variance
+    sum_j (J_se (delta - delta_ref))^2 + (S_se (a - a_ref))^2, a quadratic in the magnitude
+    once the parameters are re-calibrated along delta(a) = d0 + a d1. Without it a candidate
+    whose re-calibration moves a parameter the angle reads through noise (seed 10's smoother:
+    d angle / d e nut-steel -71 +- 75 deg per unit) is held to that noise as if it were a
+    prediction."""
+
+    J_se: np.ndarray
+    S_se: np.ndarray
+    rows: np.ndarray  # boolean, over all rows
+    delta_ref: np.ndarray
+    a_ref: float = 0.0
+
+    def variance(self, d0: np.ndarray, d1: np.ndarray, S: np.ndarray) -> np.ndarray:
+        """(3, rows) coefficients c0, c1, c2 of the variance c0 + 2 a c1 + a^2 c2."""
+        m = self.rows.astype(float)
+        j2 = (self.J_se**2) * m[:, None]
+        s2 = (self.S_se**2) * m
+        u = d0 - self.delta_ref
+        return np.array([j2 @ (u * u) + self.a_ref**2 * s2,
+                         j2 @ (u * d1) - self.a_ref * s2,
+                         j2 @ (d1 * d1) + s2])
 
 
 def recal_fn_generic(J, r, w, ridge, ic, params) -> np.ndarray:
