@@ -648,8 +648,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     # the best verified first, so that a rival is not refined once the best fits
     verified.sort(key=chi2_verified)
     # the rows whose parameter sensitivities a refinement re-takes: all but the stacking ones
-    local = np.array([i for i, k in enumerate(keys)
-                      if by_key[k].observable not in STACKING_MEASURES], dtype=int)
+    local = np.flatnonzero(~chaotic)
     local_keys = [keys[i] for i in local]
     local_names = {by_key[k].observable for k in local_keys}
     for cand in verified if params else []:
@@ -844,21 +843,24 @@ def _fit_candidate(eff: Effect, S, S_se, y, s0, se0, lab_se, C_par, J, w, ridge,
         d1 = -recal_fn_generic(J, S_, w, ridge, ic, params)  # the re-calibration is linear
         r0 = y - s_ - (J @ d0 if params else 0.0)
         g = S_ + (J @ d1 if params else 0.0)
-        q = eiv.variance(d0, d1, S_) if eiv is not None else np.zeros((3, len(y)))
+        q = eiv.variance(d0, d1) if eiv is not None else np.zeros((3, len(y)))
         return r0, g, q
+
+    def var_at(q: np.ndarray, a) -> np.ndarray:
+        """The linear model's own variance c0 + 2 a c1 + a^2 c2 (``a`` broadcasts)."""
+        return q[0] + 2.0 * a * q[1] + a * a * q[2]
 
     def nll(a, r0h, gh, qh, Ch) -> np.ndarray:
         """Held-out chi-square and log-determinant at magnitudes ``a`` (an array), with
         the linear model's variance at each added on the diagonal."""
-        a = np.atleast_1d(np.asarray(a, dtype=float))
-        r = r0h[None, :] - a[:, None] * gh[None, :]
-        v = qh[0][None, :] + 2.0 * a[:, None] * qh[1][None, :] + a[:, None] ** 2 * qh[2][None, :]
-        M = Ch[None, :, :] + np.einsum("gi,ij->gij", v, np.eye(len(r0h)))
+        a = np.atleast_1d(np.asarray(a, dtype=float))[:, None]
+        r = r0h - a * gh
+        M = Ch + var_at(qh, a)[:, :, None] * np.eye(len(r0h))
         chi2 = np.einsum("gi,gi->g", r, np.linalg.solve(M, r[..., None])[..., 0])
         return chi2, np.linalg.slogdet(M)[1]
 
-    def best_a(S_, s_, pos, W, Cp) -> float:
-        r0, g, q = line(S_, s_)
+    def best_a(ln, pos, W, Cp) -> float:
+        r0, g, q = ln
         ih_p = ih[pos]
         r0h, gh = r0[ih_p], g[ih_p]
         gg = float(gh @ W @ gh)
@@ -873,8 +875,7 @@ def _fit_candidate(eff: Effect, S, S_se, y, s0, se0, lab_se, C_par, J, w, ridge,
         # signature then covered the 10 deg gap)
         a = a_gls
         for _ in range(100):
-            v = qh[0] + 2.0 * a * qh[1] + a * a * qh[2]
-            Wa = np.linalg.inv(Cp + np.diag(v))
+            Wa = np.linalg.inv(Cp + np.diag(var_at(qh, a)))
             gg = float(gh @ Wa @ gh)
             a_new = float(min(max(float(gh @ Wa @ r0h) / gg, lo), hi)) if gg > 0 else 0.0
             if abs(a_new - a) <= 1e-9 * (hi - lo):
@@ -886,23 +887,23 @@ def _fit_candidate(eff: Effect, S, S_se, y, s0, se0, lab_se, C_par, J, w, ridge,
         chi2, ld = nll(np.array([0.0, a]), r0h, gh, qh, Cp)
         return a if chi2[1] + ld[1] < chi2[0] + ld[0] else 0.0
 
-    def at(a: float, S_, s_) -> tuple[np.ndarray, np.ndarray, float, float]:
+    def at(a: float, ln) -> tuple[np.ndarray, np.ndarray, float, float]:
         """Residual over all rows at a, the rows' variance (the diagonal), and the held-out
         chi-square and log-determinant."""
-        r0, g, q = line(S_, s_)
-        v = q[0] + 2.0 * a * q[1] + a * a * q[2]
+        r0, g, q = ln
         chi2, ld = nll(a, r0[ih], g[ih], q[:, ih], C) if n_h else (np.zeros(1), np.zeros(1))
-        return r0 - a * g, var0 + v, float(chi2[0]), float(ld[0])
+        return r0 - a * g, var0 + var_at(q, a), float(chi2[0]), float(ld[0])
 
-    a_hat = best_a(S, s0, everything, W_all, C)
-    r_hat, var_hat, chi2, ld_hat = at(a_hat, S, s0)
-    _, _, chi2_0, ld_0 = at(0.0, S, s0)
+    ln_hat = line(S, s0)
+    a_hat = best_a(ln_hat, everything, W_all, C)
+    r_hat, var_hat, chi2, ld_hat = at(a_hat, ln_hat)
+    _, _, chi2_0, ld_0 = at(0.0, ln_hat)
     z_fit = r_hat / np.sqrt(var_hat)
     # leave-one-out over the held-out observables
     loo = []
     for t, j in enumerate(ih):
-        a_j = best_a(S, s0, loo_pos[t], W_loo[t], C_loo[t]) if loo_pos[t].size else a_hat
-        r_j, var_j, _, _ = at(a_j, S, s0)
+        a_j = best_a(ln_hat, loo_pos[t], W_loo[t], C_loo[t]) if loo_pos[t].size else a_hat
+        r_j, var_j, _, _ = at(a_j, ln_hat)
         loo.append(r_j[j] / math.sqrt(var_j[j]))
     loo_rms = float(np.sqrt(np.mean(np.square(loo)))) if loo else math.nan
     # seed-noise uncertainty: redraw the simulated baseline and signature within their se
@@ -910,9 +911,10 @@ def _fit_candidate(eff: Effect, S, S_se, y, s0, se0, lab_se, C_par, J, w, ridge,
     for _ in range(settings.mc_draws):
         s_d = s0 + rng.standard_normal(s0.size) * se0
         S_d = S + rng.standard_normal(S.size) * S_se
-        a_d = best_a(S_d, s_d, everything, W_all, C)
+        ln_d = line(S_d, s_d)
+        a_d = best_a(ln_d, everything, W_all, C)
         draws_a.append(a_d)
-        r_d, var_d, _, _ = at(a_d, S_d, s_d)
+        r_d, var_d, _, _ = at(a_d, ln_d)
         draws_rms.append(float(np.sqrt(np.mean((r_d**2 / var_d)[ih]))))
     d = recal_fn_generic(J, y - s0 - a_hat * S, w, ridge, ic, params)
     theta0_delta = dict(zip(params, d.tolist(), strict=True))
@@ -956,7 +958,7 @@ class _Eiv:
     delta_ref: np.ndarray
     a_ref: float = 0.0
 
-    def variance(self, d0: np.ndarray, d1: np.ndarray, S: np.ndarray) -> np.ndarray:
+    def variance(self, d0: np.ndarray, d1: np.ndarray) -> np.ndarray:
         """(3, rows) coefficients c0, c1, c2 of the variance c0 + 2 a c1 + a^2 c2."""
         m = self.rows.astype(float)
         j2 = (self.J_se**2) * m[:, None]
