@@ -274,7 +274,7 @@ def stand_in_evaluate(angle, angle_sd, drop_ratio=lambda o: 0.8, drop_sd=0.003):
     reads ``angle(model)`` deg (sd ``angle_sd``), a drop ``drop_ratio(observation)`` of the
     model's nut-steel restitution (sd ``drop_sd``)."""
 
-    def evaluate(model, observations, settings, seed, only=None, profiles=None):
+    def evaluate(model, observations, settings, seed, only=None, profiles=None, noise=None):
         e = model.resolved_parameters()["nut-steel.restitution"]
         out = {}
         for o in observations:
@@ -399,7 +399,7 @@ def test_a_switch_under_the_noise_is_never_verified_nor_named(monkeypatch):
     def flush(m):
         return (m.stacking.get("overrides") or {}).get("fill_protocol") == "flush"
 
-    def evaluate(model, observations, settings, seed, only=None, profiles=None):
+    def evaluate(model, observations, settings, seed, only=None, profiles=None, noise=None):
         e = model.resolved_parameters()["nut-steel.restitution"]
         return {o.key: ((39.8, 6.0) if flush(model) else (40.0, 0.5))
                 if o.observable == "stacking.angle" else (0.8 * e, 0.003)
@@ -438,8 +438,9 @@ def test_a_baseline_consistent_with_noise_simulates_no_candidate(monkeypatch):
     assert report["which"]["verdict"].startswith("no unmodelled effect detected")
     (lever,) = report["which"]["candidates"]
     assert lever["identifiable"] and "verified" not in lever
-    # as given, one sensitivity (e nut-steel), the re-calibrated baseline, the signature
-    assert len(calls) == 4
+    # as given, one sensitivity (e nut-steel), the re-calibrated baseline and its piles
+    # again with fresh seeds, the signature
+    assert len(calls) == 5
 
 
 @pytest.mark.parametrize(("type_c_angle", "told_apart"), [(30.0, False), (22.0, True)])
@@ -549,10 +550,10 @@ def test_an_effect_the_fit_turned_off_is_not_simulated_again(monkeypatch):
     assert report["which"]["blind_to"] == []
     baseline_rms = report["how_far"]["held_out_rms_before"]
     assert lift["verified"]["held_out_rms"] == baseline_rms
-    # as given, one sensitivity (e nut-steel), the re-calibrated baseline, the signature:
-    # nothing more (the lift at 0 is not simulated again)
-    assert len(models) == 4
-    assert sum(m.stacking.get("added") is None for m in models) == 3
+    # as given, one sensitivity (e nut-steel), the re-calibrated baseline and its piles
+    # again, the signature: nothing more (the lift at 0 is not simulated again)
+    assert len(models) == 5
+    assert sum(m.stacking.get("added") is None for m in models) == 4
 
 
 def test_a_refinement_retakes_no_stacking_sensitivity_to_the_parameters(monkeypatch):
@@ -571,8 +572,8 @@ def test_a_refinement_retakes_no_stacking_sensitivity_to_the_parameters(monkeypa
     inner = stand_in_evaluate(angle, angle_sd=0.2)
     calls = []
     monkeypatch.setattr(dg, "evaluate",
-                        lambda m, obs, s, seed, only=None, profiles=None: calls.append(only)
-                        or inner(m, obs, s, seed, only=only, profiles=profiles))
+                        lambda m, obs, s, seed, only=None, profiles=None, noise=None:
+                        calls.append(only) or inner(m, obs, s, seed, only=only, profiles=profiles))
     e = STUDY_MEASURED["nut-steel.restitution"]
     obs = [Observation("drop.restitution", {"plate": "steel"}, 0.8 * e, 0.022, 20),
            Observation("stacking.angle", {"preset": "quick"}, 44.0, 0.535, 20)]
@@ -650,7 +651,7 @@ def _drops_with_slope(slope_per_m: float, drop_sd: float = 0.0):
     nut-steel, so the 200 mm drop never sees the stand-in effect and the others do, more
     the lower they start."""
 
-    def evaluate(model, observations, settings, seed, only=None, profiles=None):
+    def evaluate(model, observations, settings, seed, only=None, profiles=None, noise=None):
         e = model.resolved_parameters()["nut-steel.restitution"]
         return {o.key: ((0.8 + model.size_sd * slope_per_m
                          * (0.2 - float(o.conditions.get("height_m", 0.2)))) * e, drop_sd)
@@ -701,7 +702,7 @@ def test_a_gap_along_one_candidates_signature_is_looked_into_under_the_omnibus_b
     without that candidate in the request is not looked into."""
     import engine.gap.diagnose as dg
 
-    def evaluate(model, observations, settings, seed, only=None, profiles=None):
+    def evaluate(model, observations, settings, seed, only=None, profiles=None, noise=None):
         e = model.resolved_parameters()["nut-steel.restitution"]
         return {o.key: ((0.8 - 0.01 * model.size_sd * (o.conditions.get("height_m") == 0.05))
                         * e, 0.0)
@@ -750,7 +751,7 @@ def test_a_surrogates_miss_at_the_baseline_is_not_a_candidates_predicted_gain(mo
 
     e_g = STUDY_MEASURED["nut-steel.restitution"]
 
-    def evaluate(model, observations, settings, seed, only=None, profiles=None):
+    def evaluate(model, observations, settings, seed, only=None, profiles=None, noise=None):
         e = model.resolved_parameters()["nut-steel.restitution"]
         low = {o.key: o.conditions.get("height_m") == 0.05 for o in observations}
         return {o.key: ((0.8 + 0.1 * model.size_sd * low[o.key]) * e

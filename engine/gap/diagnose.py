@@ -240,13 +240,15 @@ def evaluate(model: BenchModel, observations: Sequence[Observation],
              settings: DiagnosisSettings, seed: int,
              only: set[str] | None = None,
              profiles: dict[str, dict] | None = None,
-             se_floor: bool = True) -> dict[str, tuple[float, float]]:
+             se_floor: bool = True,
+             noise: _PileNoise | None = None) -> dict[str, tuple[float, float]]:
     """Simulate each observation's test: key -> (mean, standard error), same seeds for every
     model (common random numbers, so differences between models are not seed noise).
 
     ``profiles``, when given, receives the mean pile profile of each stacking condition set
     (``mean_profile``), under the angle's key. ``se_floor`` False gives the replicates' own
-    standard error (0 for a deterministic test) instead of the floored one.
+    standard error (0 for a deterministic test) instead of the floored one. ``noise``, when
+    given, receives each stacking observation's runs (``_PileNoise``).
 
     With ``settings.jobs`` > 1 the bench tests and the stacking scene's seeds run in that many
     processes; every unit has its own seed, so the result is the same as with one."""
@@ -289,6 +291,10 @@ def evaluate(model: BenchModel, observations: Sequence[Observation],
             per_obs[key] = r
     if profiles is not None:
         profiles.update({key: mean_profile(p) for key, p in runs.items()})
+    if noise is not None:
+        for key, r in per_obs.items():
+            if r.observable in STACKING_MEASURES:
+                noise.add(key, r.values)
     out = {}
     for key, r in per_obs.items():
         floor = float(settings.sim_se_floor.get(r.observable, 0.003)) if se_floor else 0.0
@@ -352,7 +358,8 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     # effect, the report; then, once the pool of candidates to verify is known, one per
     # candidate and two per refinement step allowed it (budgeted here at the pool's largest
     # size, made exact when the pool is drawn and when a refinement stops early)
-    n_steps = [3 + len(params) + len(effect_names)
+    chaotic = np.array([by_key[k].observable in STACKING_MEASURES for k in keys], dtype=bool)
+    n_steps = [3 + int(chaotic.any()) + len(params) + len(effect_names)
                + (settings.n_verify + 1 + N_EVIDENCE) * (1 + 2 * settings.n_refine)]
     done = [0]
 
@@ -368,18 +375,37 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     ic, ih = np.array([idx[k] for k in cal]), np.array([idx[k] for k in held], dtype=int)
     given = model.resolved_parameters()
 
+    # the stacking rows' seed error is read from their per-run sd pooled over the evaluations
+    # made until the gate (the model as given, each parameter step, the re-calibrated
+    # baseline, each effect's signature: about 15 evaluations, 45 dof at 4 seeds) rather than
+    # from each evaluation's own runs (3 dof; ``_PileNoise``), and used from there on
+    piles = _PileNoise()
+    floor = {k: float(settings.sim_se_floor.get(by_key[k].observable, 0.003)) for k in keys}
+
+    def pooled(key: str, se: float, runs: float = 1.0) -> float:
+        """One row's seed error in an evaluation of ``runs`` times the usual runs: a stacking
+        row's from the pooled per-run sd (floored as ``evaluate`` floors), another's as
+        evaluated."""
+        sd = piles.sd(key) if chaotic[idx[key]] else None
+        if sd is None:
+            return se / math.sqrt(runs)
+        return max(sd / math.sqrt(runs * piles.runs[key]), floor[key])
+
+    def se_of(d: Mapping[str, tuple[float, float]], runs: float = 1.0) -> np.ndarray:
+        return np.array([pooled(k, d[k][1], runs) for k in keys])
+
     # ---- 1. where: the model as given
     # the pile profiles of the stacking runs (given, re-calibrated, each verified candidate):
     # the report's overlay
     profiles_given: dict[str, dict] = {}
-    base = evaluate(model, obs, settings, seed, profiles=profiles_given)
-    s_given, se_given = _arr(base, keys, 0), _arr(base, keys, 1)
+    base = evaluate(model, obs, settings, seed, profiles=profiles_given, noise=piles)
+    s_given = _arr(base, keys, 0)
     tick("model as given")
 
     # Jacobian at the given point (common random numbers)
     J = np.zeros((len(keys), len(params)))
     J_se = np.zeros_like(J)
-    steps = []
+    steps, stepped = [], []
     for j, p in enumerate(params):
         h = FD_STEP[p.split(".")[1]]
         lo, hi = PARAMETER_SPECS[p].low, PARAMETER_SPECS[p].high
@@ -387,13 +413,15 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
             h = -h
         h = h if lo <= given[p] + h <= hi else -h
         steps.append(h)
-        d = evaluate(model.updated(parameters={p: given[p] + h}), obs, settings, seed)
+        d = evaluate(model.updated(parameters={p: given[p] + h}), obs, settings, seed,
+                     noise=piles)
         J[:, j] = (_arr(d, keys, 0) - s_given) / h
-        J_se[:, j] = np.sqrt(_arr(d, keys, 1) ** 2 + se_given ** 2) / abs(h)
+        stepped.append(d)
         tick(f"sensitivity to {p}")
     steps_a = np.abs(np.array(steps))
-    sigma2 = lab_se**2 + se_given**2
-    w = 1.0 / sigma2
+    # the calibration weights are set here, before the baseline they choose is simulated: a
+    # stacking row among the calibration observables reads the runs pooled so far
+    w = 1.0 / (lab_se**2 + se_of(base) ** 2)
     ridge = settings.ridge / steps_a**2 if params else np.zeros(0)
 
     def recal(shift: np.ndarray) -> np.ndarray:
@@ -419,9 +447,42 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     theta0 = clip_params(delta0)
     model0 = model.updated(parameters=theta0)
     profiles0: dict[str, dict] = {}
-    verified0 = evaluate(model0, obs, settings, seed, profiles=profiles0)
-    s0, se0 = _arr(verified0, keys, 0), _arr(verified0, keys, 1)
+    verified0 = evaluate(model0, obs, settings, seed, profiles=profiles0, noise=piles)
+    s0 = _arr(verified0, keys, 0)
     tick("re-calibrated baseline")
+    # the baseline's piles simulated again with fresh seeds, its stacking rows the mean of
+    # both: every candidate is judged against the baseline's realisation (the gate, each
+    # verified drop), and a pile is chaotic, so that realisation is not shared with the
+    # candidates as a bench test's is (common random numbers). In seed 700's case 2 (no
+    # effect) the baseline's 4 piles read 57.1 deg and 210.6 mm, 16 fresh ones 53.5 and
+    # 233.0 (per-run sd 4.0 and 18.0), and two candidates were verified at a drop above 9 on
+    # that difference (docs/gap.md section 4)
+    stacking_names = {by_key[k].observable for k in keys if chaotic[idx[k]]}
+    again = evaluate(model0, obs, settings, seeded(seed, "baseline again"),
+                     only=stacking_names, noise=piles) if stacking_names else {}
+    if again:
+        tick("re-calibrated baseline, fresh piles")
+    for k, (m, _) in again.items():
+        s0[idx[k]] = 0.5 * (s0[idx[k]] + m)
+
+    # ---- 2. which, its simulations: signatures at the point as given (the calibrated
+    # point), each effect at its probe magnitude on the observables it reaches; the last
+    # runs the stacking rows' seed errors are pooled over
+    signature_runs: dict[str, dict[str, tuple[float, float]]] = {}
+    for name in effect_names if ih.size else []:
+        eff: Effect = EFFECTS[name]
+        reach = {o.observable for o in obs} & set(eff.reaches)
+        signature_runs[name] = evaluate(eff.apply(model, eff.probe_magnitude), obs, settings,
+                                        seed, only=reach, noise=piles) if reach else {}
+        tick(f"signature of {name}")
+    # the pool is read from here on and fed no more (the gate and every verified candidate
+    # read the same seed errors)
+    se_given = se_of(base)
+    for j, d in enumerate(stepped):
+        J_se[:, j] = np.sqrt(se_of(d) ** 2 + se_given**2) / steps_a[j]
+    se0 = se_of(verified0)
+    for k in again:  # twice the runs
+        se0[idx[k]] = pooled(k, math.hypot(verified0[k][1], again[k][1]) / math.sqrt(2), 2.0)
     pred0 = s_given + J @ delta0
     surrogate0 = s0 - pred0
     cov = np.linalg.inv(J[ic].T @ (w[ic, None] * J[ic]) + np.diag(ridge)) if params else \
@@ -484,13 +545,24 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         "held_out_rms_recalibrated": rms(z0[ih]),
     }
 
+    # the held-out rows each model simulates afresh (piles): a verified drop's null spread
+    unpaired = ih[chaotic[ih]]
+
     def verified_record(sv: np.ndarray, sev: np.ndarray, predicted: np.ndarray,
-                        theta: dict[str, float], profiles: dict | None = None) -> dict:
+                        theta: dict[str, float], profiles: dict | None = None,
+                        baseline_runs: bool = False) -> dict:
         """A simulated candidate: its standardised residuals, held-out chi-square, simulated
-        values, the error of the surrogate that chose it, its parameters and pile profiles."""
+        values, the error of the surrogate that chose it, its parameters and pile profiles,
+        and the drop from the baseline that would name it (``_naming_bar``: its piles and
+        the baseline's are separate realisations, unless ``baseline_runs``, they are the
+        baseline's own)."""
         zv = z_of(sv, sev)
+        shared = lab_se[unpaired] ** 2 + par_var[unpaired]
+        rho = shared / np.sqrt((shared + se0[unpaired] ** 2) * (shared + sev[unpaired] ** 2))
         return {"held_out_rms": rms(zv[ih]), "calibration_rms": rms(zv[ic]),
                 "held_out_chi2": chi2_held(sv, sev),
+                "naming_bar": _naming_bar(settings.detect_chi2,
+                                          np.ones(0) if baseline_runs else rho),
                 "pile_profiles": dict(profiles or {}),
                 "z": {k: float(zv[i]) for k, i in idx.items()},
                 "simulated": {k: float(sv[i]) for k, i in idx.items()},
@@ -501,7 +573,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     stage_s = {"where": time.perf_counter() - t_start}
     t_stage = time.perf_counter()
 
-    # ---- 2. which: signatures at the point as given (the calibrated point)
+    # ---- 2. which: the signatures' fits
     candidates = []
     rng = np.random.default_rng(seeded(seed, "mc"))
     # the candidates' linear model is anchored at the simulated re-calibrated baseline, the
@@ -512,9 +584,8 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     # predicted drop: seed 10's cohesion case read 16.1 there against the gate's 12.3, a
     # predicted drop of 11.4, and verified at a drop of 2.9
     s_anchor = s0 - (J @ offset(theta0) if params else 0.0)
-    # the rows whose finite differences are seed noise in good part (chaotic piles): there
-    # the linear model's own error joins the candidates' fits (``_Eiv``)
-    chaotic = np.array([by_key[k].observable in STACKING_MEASURES for k in keys], dtype=bool)
+    # the rows whose finite differences are seed noise in good part (chaotic piles, `chaotic`):
+    # there the linear model's own error joins the candidates' fits (``_Eiv``)
     chi2_base = float(np.sum(z0[ih] ** 2))
     n_h = int(ih.size)
     # the gate's chi-square takes the held-out residuals' covariance whole: the re-calibrated
@@ -527,17 +598,12 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     p_base = _chi2_sf(chi2_gate, n_h) if n_h else 1.0
     # without held-out observables nothing can be attributed: the signatures are not taken
     for name in effect_names if ih.size else []:
-        eff: Effect = EFFECTS[name]
-        reach = {o.observable for o in obs} & set(eff.reaches)
+        eff = EFFECTS[name]
         S = np.zeros(len(keys))
         S_se = np.zeros(len(keys))
-        if reach:
-            a_probe = eff.probe_magnitude
-            d = evaluate(eff.apply(model, a_probe), obs, settings, seed, only=reach)
-            for k, (m, se) in d.items():
-                S[idx[k]] = (m - base[k][0]) / a_probe
-                S_se[idx[k]] = math.hypot(se, base[k][1]) / a_probe
-        tick(f"signature of {name}")
+        for k, (m, se) in signature_runs[name].items():
+            S[idx[k]] = (m - base[k][0]) / eff.probe_magnitude
+            S_se[idx[k]] = math.hypot(pooled(k, se), se_given[idx[k]]) / eff.probe_magnitude
         cand = _fit_candidate(eff, S, S_se, y, s_anchor, se0, lab_se, C_par, J, w,
                               ridge, ic, ih, params, settings, rng,
                               _Eiv(J_se, S_se, chaotic, offset(theta0)))
@@ -620,9 +686,10 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         else:
             prof = {}
             v = evaluate(m_eff, obs, settings, seed, profiles=prof)
-            sv, sev = _arr(v, keys, 0), _arr(v, keys, 1)
+            sv, sev = _arr(v, keys, 0), se_of(v)
         cand["verified"] = verified_record(
-            sv, sev, np.array([cand["predicted"][k] for k in keys]), theta, prof)
+            sv, sev, np.array([cand["predicted"][k] for k in keys]), theta, prof,
+            baseline_runs=sv is s0)
         verified.append(cand)
         tick(f"full re-calibration with {eff.name}")
 
@@ -670,7 +737,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
             h_a = 0.25 * a if a + 0.25 * a <= hi else -0.25 * a
             va = evaluate(eff.apply(m_here, a + h_a), obs, settings, seed)
             S_loc, S_loc_se = (_arr(va, keys, 0) - v0) / h_a, \
-                np.sqrt(_arr(va, keys, 1) ** 2 + se_given**2) / abs(h_a)
+                np.sqrt(se_of(va) ** 2 + se_given**2) / abs(h_a)
             # the stacking rows keep the global sensitivities: a parameter step's paired
             # stacking runs diverge (chaotic piles), so that finite difference is mostly
             # seed noise wherever it is taken (`sensitivity_se` in the report), and
@@ -703,7 +770,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                 prof = {}
                 v = evaluate(eff.apply(model.updated(parameters=theta2), a2), obs, settings,
                              seed, profiles=prof)
-                sv2, sev2 = _arr(v, keys, 0), _arr(v, keys, 1)
+                sv2, sev2 = _arr(v, keys, 0), se_of(v)
                 zv2 = z_of(sv2, sev2)
                 # better on the held-out observations and still re-calibrated: the
                 # calibration observations fitted to within noise (or no worse than before)
@@ -739,7 +806,14 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     elif ranked:
         top = ranked[0]
         gain = chi2_gate - chi2_verified(top)
-        if gain > settings.detect_chi2 and top["verified"]["held_out_rms"] < base_rms - \
+
+        def bar(c: dict) -> float:
+            return c["verified"]["naming_bar"]
+
+        # the verified drop must clear the naming bar: detect_chi2 where the candidate and
+        # the baseline share their realisations, more where their piles are each a fresh
+        # one (``_naming_bar``)
+        if gain > bar(top) and top["verified"]["held_out_rms"] < base_rms - \
                 2.0 * top["loo_rms_sd"]:
             best = top
             unit = EFFECTS[top["effect"]].unit
@@ -749,15 +823,16 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
             at_bound = not EFFECTS[top["effect"]].categorical and top["magnitude"] >= hi * 0.999
             bound = " (the top of its range: at least this much)" if at_bound else ""
             verdict = (f"{top['effect']} at magnitude {top['magnitude']:.3g} ({unit}){bound}: "
-                       f"held-out RMS {base_rms:.2f} -> {top['verified']['held_out_rms']:.2f}")
+                       f"held-out RMS {base_rms:.2f} -> {top['verified']['held_out_rms']:.2f}"
+                       f" (held-out chi2 drop {gain:.1f}, bar {bar(top):.1f})")
             # the others that explain the gap as well, within the bar one effect must clear
             # to be named over the baseline: these observations do not tell them apart
             rivals = [c["effect"] for c in ranked[1:]
-                      if chi2_verified(c) - chi2_verified(top) <= settings.detect_chi2
-                      and chi2_gate - chi2_verified(c) > settings.detect_chi2]
+                      if chi2_verified(c) - chi2_verified(top) <= bar(c)
+                      and chi2_gate - chi2_verified(c) > bar(c)]
             if rivals:
                 verdict += (f"; not told apart from {', '.join(rivals)} (verified held-out "
-                            f"chi2 within {settings.detect_chi2:g})")
+                            "chi2 within their naming bars)")
         else:
             verdict = ("no unmodelled effect detected among the candidates: the gap "
                        f"(held-out RMS {base_rms:.2f}, p {p_base:.2g}) is not explained by any "
@@ -967,6 +1042,72 @@ class _Eiv:
         return np.array([j2 @ (u * u) + self.a_ref**2 * s2,
                          j2 @ (u * d1) - self.a_ref * s2,
                          j2 @ (d1 * d1) + s2])
+
+
+@dataclass
+class _PileNoise:
+    """Per-run variance of each stacking observation, pooled over the evaluations of one
+    diagnosis (``evaluate(..., noise=)`` adds each evaluation's runs).
+
+    A pile's seed scatter is a property of the test, about the same for every model a diagnosis
+    simulates (as given, each parameter step, re-calibrated, each effect at its probe): in
+    seed 700's case 2 the 18 evaluations' standard errors of the angle, backed out of the
+    report, ran from 1.0 (the floor) to 3.4 deg about a pooled 1.8, as 3-dof estimates of one
+    variance do, and 16 fresh runs of its baseline read a per-run sd of 4.0 deg. Each
+    evaluation's own 4 runs give a 3-dof estimate, which put the baseline's angle se at the
+    floor, 1.0, and its width's at 3.8 mm where its neighbour read 8.9 (docs/gap.md section 4).
+    """
+
+    ss: dict[str, float] = field(default_factory=dict)  # sum of squared deviations
+    dof: dict[str, int] = field(default_factory=dict)
+    runs: dict[str, int] = field(default_factory=dict)  # runs of one evaluation
+
+    def add(self, key: str, values: Sequence[float]) -> None:
+        v = np.asarray(values, dtype=float)
+        v = v[np.isfinite(v)]
+        if v.size < 2:
+            return
+        self.ss[key] = self.ss.get(key, 0.0) + float(np.sum((v - v.mean()) ** 2))
+        self.dof[key] = self.dof.get(key, 0) + int(v.size) - 1
+        self.runs[key] = int(v.size)
+
+    def sd(self, key: str) -> float | None:
+        """The pooled per-run sd, or None where no evaluation has fed the key."""
+        n = self.dof.get(key, 0)
+        return math.sqrt(self.ss[key] / n) if n else None
+
+
+def _naming_bar(detect: float, rho: np.ndarray, draws: int = 50_000) -> float:
+    """The verified held-out chi-square drop that one candidate with no effect exceeds as
+    seldom as chi2 with 1 dof exceeds ``detect``, where the rows ``rho`` are unpaired.
+
+    On a bench test the candidate and the baseline share their seeds (common random numbers)
+    and the drop of a candidate with no effect is its fitted magnitude's, chi2 with 1 dof at
+    most. A stacking row is a fresh realisation in each model (chaotic piles): the drop gains
+    z_b^2 - z_c^2 there, mean 0 and variance 4 (1 - rho^2), the two standardised residuals
+    sharing the lab's noise and the re-calibrated parameters' (rho their correlation). The
+    bar is the (1 - p) quantile of chi2_1 plus those terms, p = P(chi2_1 > detect): the
+    terms drawn (a fixed seed), chi2_1's tail taken exactly over them. With no unpaired row,
+    or rows that move together (rho 1), it is ``detect``."""
+    from scipy.optimize import brentq
+    from scipy.stats import chi2
+
+    rho = np.clip(np.asarray(rho, dtype=float), 0.0, 1.0)
+    if rho.size == 0 or np.all(rho >= 1.0):
+        return float(detect)
+    p = chi2.sf(detect, 1)
+    rng = np.random.default_rng(20261225)
+    zb = rng.standard_normal((draws, rho.size))
+    zc = rho * zb + np.sqrt(1.0 - rho**2) * rng.standard_normal((draws, rho.size))
+    u = np.sum(zb**2 - zc**2, axis=1)
+
+    def excess(t: float) -> float:
+        return float(np.mean(chi2.sf(np.maximum(t - u, 0.0), 1))) - p
+
+    hi = detect + 1.0
+    while excess(hi) > 0:
+        hi += 4.0 * math.sqrt(float(np.sum(4.0 * (1.0 - rho**2)))) + 1.0
+    return float(brentq(excess, detect, hi, xtol=1e-3)) if excess(detect) > 0 else float(detect)
 
 
 def recal_fn_generic(J, r, w, ridge, ic, params) -> np.ndarray:
