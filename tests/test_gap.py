@@ -860,3 +860,101 @@ def test_the_noisy_rows_likelihood_ratio_with_no_effect_is_at_most_half_a_one_do
                       for _ in range(400)])
     assert gains.min() >= -1e-9
     assert np.mean(gains > 2.71) <= 0.05 + 0.027
+
+
+def noisy_piles_evaluate(angle, per_run_sd: float, fed: list):
+    """A stand-in for ``evaluate`` whose stacking angle is chaotic: each call draws its runs
+    afresh, N(``angle(model)``, ``per_run_sd``), whatever model and seed (piles share no
+    realisation), returns their mean and own standard error, and feeds them to ``noise`` as
+    ``evaluate`` does; ``fed`` receives each call's runs. Drops read 0.8 of the nut-steel
+    restitution (sd 0.003), as in ``stand_in_evaluate``."""
+    rng = np.random.default_rng(11)
+
+    def evaluate(model, observations, settings, seed, only=None, profiles=None, noise=None):
+        e = model.resolved_parameters()["nut-steel.restitution"]
+        out = {}
+        for o in observations:
+            if only is not None and o.observable not in only:
+                continue
+            if o.observable == "stacking.angle":
+                runs = angle(model) + per_run_sd * rng.standard_normal(
+                    settings.replicates["stacking.angle"])
+                out[o.key] = (float(runs.mean()), float(runs.std(ddof=1) / np.sqrt(runs.size)))
+                fed.append((noise is not None, runs))
+                if noise is not None:
+                    noise.add(o.key, runs)
+            else:
+                out[o.key] = (0.8 * e, 0.003)
+        return out
+
+    return evaluate
+
+
+def test_the_piles_seed_error_is_pooled_over_the_evaluations_and_the_baseline_run_twice(
+        monkeypatch):
+    """Every model's angle reads one per-run sd (4 deg, as the `quick` piles of seed 700's
+    case 2 did), and each evaluation's 4 runs estimate it with 3 dof. The diagnosis reads the
+    seed error of every stacking row from the runs pooled until the gate (as given, the
+    sensitivity, the baseline twice, the signature: 5 evaluations, 15 dof), so the model as
+    given and a verified candidate carry the same se, sd / 2, and the baseline, its runs
+    twice over, sd / sqrt(8) at the mean of its 8 runs. 15 dof read the sd to about 18 %
+    (1 / sqrt(30)); the stand-in's fixed draws read it within 2.2 of those sd."""
+    import engine.gap.diagnose as dg
+
+    fed: list = []
+    monkeypatch.setattr(dg, "evaluate", noisy_piles_evaluate(
+        lambda m: 30.0 if m.model.get("rolling_lever") == "element" else 40.0, 4.0, fed))
+    e = STUDY_MEASURED["nut-steel.restitution"]
+    obs = [Observation("drop.restitution", {"plate": "steel"}, 0.8 * e, 0.022, 20),
+           Observation("stacking.angle", {"preset": "quick"}, 30.0, 0.535, 20)]
+    report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)),
+                         DiagnosisSettings(effects=["lever"], mc_draws=20,
+                                           replicates={"drop.restitution": 4,
+                                                       "stacking.angle": 4}))
+    pooled = [runs for into_pool, runs in fed if into_pool]
+    assert len(pooled) == 5 and not any(into_pool for into_pool, _ in fed[5:])
+    sd = np.sqrt(sum(np.sum((r - r.mean()) ** 2) for r in pooled) / (5 * 3))
+    assert abs(sd - 4.0) < 2.2 * 4.0 / np.sqrt(30)
+    (angle,) = [o for o in report["where"]["observables"] if o["key"].startswith("stacking")]
+    assert angle["sim_se_given"] == pytest.approx(sd / 2, rel=1e-12)
+    assert angle["sim_se"] == pytest.approx(sd / np.sqrt(8), rel=1e-12)
+    assert angle["simulated_recalibrated"] == pytest.approx(
+        np.mean(np.concatenate(pooled[2:4])), rel=1e-12)
+    # the lever (30 deg against the lab's 30) is verified on fresh piles: the pooled se again
+    (cand,) = report["which"]["candidates"]
+    z, sim = cand["verified"]["z"][angle["key"]], cand["verified"]["simulated"][angle["key"]]
+    se_v = np.sqrt(((30.0 - sim) / z) ** 2 - angle["lab_se"] ** 2 - angle["parameter_se"] ** 2)
+    assert se_v == pytest.approx(sd / 2, rel=1e-9)
+
+
+def test_the_naming_bar_holds_a_no_effect_candidates_rate_where_its_piles_are_fresh():
+    """A candidate with no effect, verified on piles of its own: the lab's angle y, the
+    baseline's s_b and the candidate's s_c about one truth, the re-calibrated parameters'
+    error shared by both models' predictions, lab variance L2, parameter P, seeds Vb (8 runs)
+    and Vc (4 runs). The verified drop on the row is z_b^2 - z_c^2, and its fitted magnitude
+    on the paired rows adds chi2 with 1 dof. Drawn 400 000 times: the bar for
+    rho = (L2 + P) / sqrt((L2 + P + Vb)(L2 + P + Vc)) is passed at the rate chi2_1 passes 9,
+    0.27 % (within 5 binomial sd), where the plain bar of 9 is passed far more often."""
+    from scipy.stats import chi2
+
+    from engine.gap.diagnose import _naming_bar
+
+    rng = np.random.default_rng(5)
+    n = 400_000
+    # the angle and the width of seed 700's case 2: lab se 1.13 deg, 8.4 mm; per-run sd 4.0
+    # deg, 18 mm; the parameters' error a tenth of the lab's variance
+    L2, sd = np.array([1.13, 8.4]) ** 2, np.array([4.0, 18.0])
+    P, Vb, Vc = 0.1 * L2, sd**2 / 8, sd**2 / 4
+    y = rng.standard_normal((n, 2)) * np.sqrt(L2)
+    par = rng.standard_normal((n, 2)) * np.sqrt(P)
+    s_b = par + rng.standard_normal((n, 2)) * np.sqrt(Vb)
+    s_c = par + rng.standard_normal((n, 2)) * np.sqrt(Vc)
+    z_b, z_c = (y - s_b) / np.sqrt(L2 + P + Vb), (y - s_c) / np.sqrt(L2 + P + Vc)
+    drop = rng.chisquare(1.0, n) + np.sum(z_b**2 - z_c**2, axis=1)
+    rho = (L2 + P) / np.sqrt((L2 + P + Vb) * (L2 + P + Vc))
+    bar = _naming_bar(9.0, rho)
+    p = chi2.sf(9.0, 1)
+    assert abs(np.mean(drop > bar) - p) < 5.0 * np.sqrt(p * (1 - p) / n)
+    assert np.mean(drop > 9.0) > 3.0 * p
+    # no unpaired row, or rows the two models share: the 1-dof bar
+    assert _naming_bar(9.0, np.ones(0)) == 9.0 and _naming_bar(9.0, np.ones(2)) == 9.0
