@@ -9,7 +9,8 @@ Method (every number from the simulator; a linear surrogate only chooses where t
 
 1. *where*: the model as given is simulated under each observation's conditions; every
    residual is split into lab noise (sd / sqrt(n)), simulation seed noise (replicate sd /
-   sqrt(replicates), with a floor), surrogate error (known after step 3) and the remainder,
+   sqrt(replicates), with a floor; a stacking row's per-run sd pooled over the diagnosis'
+   evaluations), surrogate error (known after step 3) and the remainder,
    and standardised by the combined noise. The contact parameters are re-calibrated on the
    calibration observables (finite-difference Jacobian with common random numbers, one
    Gauss-Newton step, weak ridge toward the given values for directions the data do not fix)
@@ -31,9 +32,11 @@ Method (every number from the simulator; a linear surrogate only chooses where t
    noise (chi-square p > 0.01 with their covariance taken whole, and no candidate's fit
    predicting a chi-square drop above the naming bar of 9; then no candidate is simulated,
    as none could be named) or no verified candidate beats the baseline by more than its
-   noise. Every held-out chi-square (the gate's, a candidate's fit, a verified candidate's)
-   takes the residuals' covariance whole: lab and seed noise per row, and the error of the
-   re-calibrated parameters that the rows share.
+   noise (a drop above 9, or above a bar widened for the stacking rows, which each model
+   simulates afresh; the baseline's piles are simulated twice). Every held-out chi-square
+   (the gate's, a candidate's fit, a verified candidate's) takes the residuals' covariance
+   whole: lab and seed noise per row, and the error of the re-calibrated parameters that
+   the rows share.
 
 Why this module is longer than 500 lines: the diagnosis is one procedure (where, which, how
 far) over shared arrays (observations, Jacobian, weights); its steps are functions here,
