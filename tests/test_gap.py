@@ -898,7 +898,9 @@ def test_the_piles_seed_error_is_pooled_over_the_evaluations_and_the_baseline_ru
     sensitivity, the baseline twice, the signature: 5 evaluations, 15 dof), so the model as
     given and a verified candidate carry the same se, sd / 2, and the baseline, its runs
     twice over, sd / sqrt(8) at the mean of its 8 runs. 15 dof read the sd to about 18 %
-    (1 / sqrt(30)); the stand-in's fixed draws read it within 2.2 of those sd."""
+    (1 / sqrt(30)); the stand-in's fixed draws read it within 2.2 of those sd. The angle's
+    sensitivity to the restitution is seed noise alone, and its seed error joins the
+    re-calibrated parameter's error on the row."""
     import engine.gap.diagnose as dg
 
     fed: list = []
@@ -920,6 +922,13 @@ def test_the_piles_seed_error_is_pooled_over_the_evaluations_and_the_baseline_ru
     assert angle["sim_se"] == pytest.approx(sd / np.sqrt(8), rel=1e-12)
     assert angle["simulated_recalibrated"] == pytest.approx(
         np.mean(np.concatenate(pooled[2:4])), rel=1e-12)
+    # the re-calibrated restitution's error reaches the angle through a sensitivity known
+    # only to its seed error (the stand-in's angle does not depend on it: J is noise alone)
+    p = "nut-steel.restitution"
+    (gap,) = report["where"]["parameter_gap"]
+    j, j_se = angle["sensitivity"][p], angle["sensitivity_se"][p]
+    assert j_se == pytest.approx(np.sqrt(2) * sd / 2 / abs(dg.FD_STEP["restitution"]))
+    assert angle["parameter_se"] ** 2 == pytest.approx((j**2 + j_se**2) * gap["se"] ** 2)
     # the lever (30 deg against the lab's 30) is verified on fresh piles: the pooled se again
     (cand,) = report["which"]["candidates"]
     z, sim = cand["verified"]["z"][angle["key"]], cand["verified"]["simulated"][angle["key"]]
