@@ -472,12 +472,14 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     # point), each effect at its probe magnitude on the observables it reaches; the last
     # runs the stacking rows' seed errors are pooled over
     signature_runs: dict[str, dict[str, tuple[float, float]]] = {}
+    t_signatures = time.perf_counter()
     for name in effect_names if ih.size else []:
         eff: Effect = EFFECTS[name]
         reach = {o.observable for o in obs} & set(eff.reaches)
         signature_runs[name] = evaluate(eff.apply(model, eff.probe_magnitude), obs, settings,
                                         seed, only=reach, noise=piles) if reach else {}
         tick(f"signature of {name}")
+    t_signatures = time.perf_counter() - t_signatures  # the stage "signatures" counts them
     # the pool is read from here on and fed no more (the gate and every verified candidate
     # read the same seed errors)
     se_given = se_of(base)
@@ -581,7 +583,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                 "parameters": theta}
 
     # wall seconds of each stage (the benchmark splits a case's time by them)
-    stage_s = {"where": time.perf_counter() - t_start}
+    stage_s = {"where": time.perf_counter() - t_start - t_signatures}
     t_stage = time.perf_counter()
 
     # ---- 2. which: the signatures' fits
@@ -647,7 +649,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     candidates.sort(key=lambda c: (not c["identifiable"], not c["reaches_held_out"],
                                    c["loo_rms"]))
 
-    stage_s["signatures"] = time.perf_counter() - t_stage
+    stage_s["signatures"] = time.perf_counter() - t_stage + t_signatures
     t_stage = time.perf_counter()
 
     # ---- 3. full re-calibration of the leading candidates
