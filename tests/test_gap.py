@@ -269,10 +269,16 @@ def test_kernel_rattling_keeps_the_nuts_mass_and_takes_energy_from_the_drop():
     assert np.mean(plain.values) - np.mean(rattled.values) > 3 * se
 
 
-def stand_in_evaluate(angle, angle_sd, drop_ratio=lambda o: 0.8, drop_sd=0.003):
+def stand_in_evaluate(angle, angle_sd, drop_ratio=lambda o: 0.8, drop_sd=0.003,
+                      chaotic: list | None = None):
     """A stand-in for ``engine.gap.diagnose.evaluate`` with known answers: the stacking angle
     reads ``angle(model)`` deg (sd ``angle_sd``), a drop ``drop_ratio(observation)`` of the
-    model's nut-steel restitution (sd ``drop_sd``)."""
+    model's nut-steel restitution (sd ``drop_sd``). With ``chaotic`` (a list) the angle's piles
+    are chaotic instead: each call draws its runs afresh, N(``angle(model)``, ``angle_sd``)
+    per run, whatever model and seed (piles share no realisation), returns their mean and own
+    standard error, feeds them to ``noise`` as ``evaluate`` does, and appends (fed to a pool,
+    runs) to ``chaotic``."""
+    rng = np.random.default_rng(11)
 
     def evaluate(model, observations, settings, seed, only=None, profiles=None, noise=None):
         e = model.resolved_parameters()["nut-steel.restitution"]
@@ -280,7 +286,14 @@ def stand_in_evaluate(angle, angle_sd, drop_ratio=lambda o: 0.8, drop_sd=0.003):
         for o in observations:
             if only is not None and o.observable not in only:
                 continue
-            if o.observable == "stacking.angle":
+            if o.observable == "stacking.angle" and chaotic is not None:
+                runs = angle(model) + angle_sd * rng.standard_normal(
+                    settings.replicates["stacking.angle"])
+                out[o.key] = (float(runs.mean()), float(runs.std(ddof=1) / np.sqrt(runs.size)))
+                chaotic.append((noise is not None, runs))
+                if noise is not None:
+                    noise.add(o.key, runs)
+            elif o.observable == "stacking.angle":
                 out[o.key] = (angle(model), angle_sd)
                 if profiles is not None:  # a cone at that angle, 100 mm to its toe
                     r = np.linspace(0.0, 100.0, 41)
@@ -862,34 +875,6 @@ def test_the_noisy_rows_likelihood_ratio_with_no_effect_is_at_most_half_a_one_do
     assert np.mean(gains > 2.71) <= 0.05 + 0.027
 
 
-def noisy_piles_evaluate(angle, per_run_sd: float, fed: list):
-    """A stand-in for ``evaluate`` whose stacking angle is chaotic: each call draws its runs
-    afresh, N(``angle(model)``, ``per_run_sd``), whatever model and seed (piles share no
-    realisation), returns their mean and own standard error, and feeds them to ``noise`` as
-    ``evaluate`` does; ``fed`` receives each call's runs. Drops read 0.8 of the nut-steel
-    restitution (sd 0.003), as in ``stand_in_evaluate``."""
-    rng = np.random.default_rng(11)
-
-    def evaluate(model, observations, settings, seed, only=None, profiles=None, noise=None):
-        e = model.resolved_parameters()["nut-steel.restitution"]
-        out = {}
-        for o in observations:
-            if only is not None and o.observable not in only:
-                continue
-            if o.observable == "stacking.angle":
-                runs = angle(model) + per_run_sd * rng.standard_normal(
-                    settings.replicates["stacking.angle"])
-                out[o.key] = (float(runs.mean()), float(runs.std(ddof=1) / np.sqrt(runs.size)))
-                fed.append((noise is not None, runs))
-                if noise is not None:
-                    noise.add(o.key, runs)
-            else:
-                out[o.key] = (0.8 * e, 0.003)
-        return out
-
-    return evaluate
-
-
 def test_the_piles_seed_error_is_pooled_over_the_evaluations_and_the_baseline_run_twice(
         monkeypatch):
     """Every model's angle reads one per-run sd (4 deg, as the `quick` piles of seed 700's
@@ -904,8 +889,9 @@ def test_the_piles_seed_error_is_pooled_over_the_evaluations_and_the_baseline_ru
     import engine.gap.diagnose as dg
 
     fed: list = []
-    monkeypatch.setattr(dg, "evaluate", noisy_piles_evaluate(
-        lambda m: 30.0 if m.model.get("rolling_lever") == "element" else 40.0, 4.0, fed))
+    monkeypatch.setattr(dg, "evaluate", stand_in_evaluate(
+        lambda m: 30.0 if m.model.get("rolling_lever") == "element" else 40.0, 4.0,
+        chaotic=fed))
     e = STUDY_MEASURED["nut-steel.restitution"]
     obs = [Observation("drop.restitution", {"plate": "steel"}, 0.8 * e, 0.022, 20),
            Observation("stacking.angle", {"preset": "quick"}, 30.0, 0.535, 20)]
