@@ -23,7 +23,7 @@ import sys
 
 import numpy as np
 
-from engine.gap.diagnose import FD_STEP, DiagnosisSettings
+from engine.gap.diagnose import FD_STEP, DiagnosisSettings, _parameter_cov
 
 
 def reports(path: str) -> list[dict]:
@@ -52,8 +52,7 @@ def split(rep: dict) -> list[tuple[str, float, float, float]]:
     cov = np.linalg.inv(J[ic].T @ (w[ic, None] * J[ic])
                         + np.diag(DiagnosisSettings().ridge / steps**2))
     piles = np.array([keys[i].startswith("stacking.") for i in ih])
-    C_par = J[ih] @ cov @ J[ih].T
-    C_par[np.diag_indices(ih.size)] += np.where(piles, J_se[ih] ** 2 @ np.diag(cov), 0.0)
+    C_par = _parameter_cov(J[ih], J_se[ih], cov, piles)
 
     def chi2(s: np.ndarray, se: np.ndarray) -> tuple[float, float, float]:
         r = (y - s)[ih]

@@ -498,15 +498,8 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     # above its degrees of freedom. The calibration rows are fitted, not predicted: none.
     # held-out rows that read the same parameter share its error: the covariance taken
     # whole (C_par) wherever a chi-square is formed, its diagonal (par_var) in each row's z
-    C_par = J[ih] @ cov @ J[ih].T if params and ih.size else np.zeros((ih.size, ih.size))
-    # a stacking row's sensitivities are finite differences between chaotic piles, known to
-    # their seed error J_se only: the parameters' error reaches the row through J +- J_se,
-    # which adds sum_j J_se_j^2 Cov_jj to its variance (errors in variables, as ``_Eiv`` adds
-    # for a candidate's move). In seed 700's case 2 (no effect) that is 0.44 deg^2 on the
-    # angle beside its 4.6, and 10 mm^2 on the width beside 108
-    if params and ih.size:
-        C_par[np.diag_indices(ih.size)] += np.where(chaotic[ih], J_se[ih] ** 2 @ np.diag(cov),
-                                                    0.0)
+    C_par = _parameter_cov(J[ih], J_se[ih], cov, chaotic[ih]) if params and ih.size else \
+        np.zeros((ih.size, ih.size))
     par_var = np.zeros(len(keys))
     par_var[ih] = np.diag(C_par)
     held_noise = np.sqrt(lab_se**2 + par_var)  # what a held-out reading is known to, less seeds
@@ -1088,6 +1081,19 @@ class _PileNoise:
         """The pooled per-run sd, or None where no evaluation has fed the key."""
         n = self.dof.get(key, 0)
         return math.sqrt(self.ss[key] / n) if n else None
+
+
+def _parameter_cov(J_h: np.ndarray, J_se_h: np.ndarray, cov: np.ndarray,
+                   chaotic_h: np.ndarray) -> np.ndarray:
+    """The held-out rows' covariance from the re-calibrated parameters' error: J_h Cov J_h'.
+    A stacking row's (``chaotic_h``) sensitivities are finite differences between chaotic
+    piles, known to their seed error J_se only: the parameters' error reaches the row through
+    J +- J_se, which adds sum_j J_se_j^2 Cov_jj to its variance (errors in variables, as
+    ``_Eiv`` adds for a candidate's move). In seed 700's case 2 (no effect) that is 0.44 deg^2
+    on the angle beside its 4.6, and 10 mm^2 on the width beside 108."""
+    C = J_h @ cov @ J_h.T
+    C[np.diag_indices(len(C))] += np.where(chaotic_h, J_se_h**2 @ np.diag(cov), 0.0)
+    return C
 
 
 def _naming_bar(detect: float, rho: np.ndarray, draws: int = 50_000) -> float:
