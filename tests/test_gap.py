@@ -608,6 +608,46 @@ def test_a_refinement_retakes_no_stacking_sensitivity_to_the_parameters(monkeypa
     assert sum(report["stage_s"].values()) <= report["wall_s"]
 
 
+def test_a_kept_refinement_steps_piles_are_read_afresh(monkeypatch):
+    """A refinement step is kept because its evaluation read a lower held-out error; on
+    chaotic piles that choice favours a realisation near the lab by chance. So a kept step's
+    stacking rows are simulated again from fresh seeds, and the candidate's record reads
+    those runs alone, while its bench rows stay the kept evaluation's. Stand-in as in the
+    refinement test above (the angle 40 deg + 100 deg/(m/s)^2 x (faster lift)^2), its piles
+    chaotic (0.2 deg a run)."""
+    import engine.gap.diagnose as dg
+
+    def angle(m):
+        lift = float(dict(m.stacking.get("added", {}) or {}).get("lift_speed", 0))
+        return 40.0 + 100.0 * lift ** 2
+
+    fed: list = []
+    inner = stand_in_evaluate(angle, angle_sd=0.2, chaotic=fed)
+    calls = []
+
+    def spy(m, obs, s, seed, only=None, profiles=None, noise=None):
+        out = inner(m, obs, s, seed, only=only, profiles=profiles, noise=noise)
+        calls.append((only, out))
+        return out
+
+    monkeypatch.setattr(dg, "evaluate", spy)
+    e = STUDY_MEASURED["nut-steel.restitution"]
+    obs = [Observation("drop.restitution", {"plate": "steel"}, 0.8 * e, 0.022, 20),
+           Observation("stacking.angle", {"preset": "quick"}, 44.0, 0.535, 20)]
+    report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)),
+                         DiagnosisSettings(effects=["lift_speed"], mc_draws=20))
+    (lift,) = report["which"]["candidates"]
+    assert lift["refined_from"], "the stand-in's curvature must call for a refinement"
+    key = obs[1].key
+    # the last evaluation is the kept step's piles afresh, and the record reads them alone
+    only, fresh = calls[-1]
+    assert only == {"stacking.angle"}
+    assert lift["verified"]["simulated"][key] == fresh[key][0]
+    kept = [out for only, out in calls if only is None][-1]
+    assert kept[key][0] != fresh[key][0]
+    assert lift["verified"]["simulated"][obs[0].key] == kept[obs[0].key][0]
+
+
 def test_none_detected_names_the_effects_the_observations_cannot_show(monkeypatch):
     """An effect that moves no held-out observable anywhere in its range (stand-in: the angle
     reads 40 deg whatever the lift) cannot be told from the baseline by any diagnosis; the
@@ -881,8 +921,8 @@ def test_the_piles_seed_error_is_pooled_over_the_evaluations_and_the_baseline_ru
     case 2 did), and each evaluation's 4 runs estimate it with 3 dof. The diagnosis reads the
     seed error of every stacking row from the runs pooled until the gate (as given, the
     sensitivity, the baseline twice, the signature: 5 evaluations, 15 dof), so the model as
-    given and a verified candidate carry the same se, sd / 2, and the baseline, its runs
-    twice over, sd / sqrt(8) at the mean of its 8 runs. 15 dof read the sd to about 18 %
+    given carries sd / 2, and the baseline and a verified candidate, their runs twice over,
+    sd / sqrt(8) at the mean of their 8 runs. 15 dof read the sd to about 18 %
     (1 / sqrt(30)); the stand-in's fixed draws read it within 2.2 of those sd. The angle's
     sensitivity to the restitution is seed noise alone, and its seed error joins the
     re-calibrated parameter's error on the row."""
@@ -915,11 +955,16 @@ def test_the_piles_seed_error_is_pooled_over_the_evaluations_and_the_baseline_ru
     j, j_se = angle["sensitivity"][p], angle["sensitivity_se"][p]
     assert j_se == pytest.approx(np.sqrt(2) * sd / 2 / abs(dg.FD_STEP["restitution"]))
     assert angle["parameter_se"] ** 2 == pytest.approx((j**2 + j_se**2) * gap["se"] ** 2)
-    # the lever (30 deg against the lab's 30) is verified on fresh piles: the pooled se again
+    # the lever (30 deg against the lab's 30) is verified on piles of its own, twice over as
+    # the baseline's: the mean of its 8 runs (the two evaluations after the gate, which
+    # feed no pool), the pooled se over sqrt(8)
     (cand,) = report["which"]["candidates"]
     z, sim = cand["verified"]["z"][angle["key"]], cand["verified"]["simulated"][angle["key"]]
+    after = [runs for into_pool, runs in fed[5:]]
+    assert len(after) == 2
+    assert sim == pytest.approx(np.mean(np.concatenate(after)), rel=1e-12)
     se_v = np.sqrt(((30.0 - sim) / z) ** 2 - angle["lab_se"] ** 2 - angle["parameter_se"] ** 2)
-    assert se_v == pytest.approx(sd / 2, rel=1e-9)
+    assert se_v == pytest.approx(sd / np.sqrt(8), rel=1e-9)
 
 
 def test_the_naming_bar_holds_a_no_effect_candidates_rate_where_its_piles_are_fresh():

@@ -575,6 +575,31 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                 "surrogate_error": {k: float(sv[i] - predicted[i]) for k, i in idx.items()},
                 "parameters": theta}
 
+    def fresh_piles(m: BenchModel, v: Mapping[str, tuple[float, float]], label: str,
+                    keep: bool = True, profiles: dict | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """A verified model's simulated rows and their seed errors (pooled), its stacking
+        rows simulated again from fresh seeds (``label``). With ``keep`` they are the mean of
+        both realisations (twice the runs, as the baseline's); without, the fresh ones alone:
+        a refinement step is kept because its evaluation read a lower held-out error, and on
+        the chaotic rows that choice favours a realisation that fell near the lab by chance,
+        a drop the step did not earn (the same regression to the mean as the baseline's)."""
+        sv, sev = _arr(v, keys, 0), se_of(v)
+        if not stacking_names:
+            return sv, sev
+        if profiles is not None and not keep:
+            profiles.clear()
+        again_v = evaluate(m, obs, settings, seeded(seed, label), only=stacking_names,
+                           profiles=None if keep else profiles)
+        for k, (mean, se) in again_v.items():
+            i = idx[k]
+            if keep:
+                sv[i] = 0.5 * (sv[i] + mean)
+                sev[i] = pooled(k, math.hypot(v[k][1], se) / math.sqrt(2.0), 2.0)
+            else:
+                sv[i], sev[i] = mean, pooled(k, se)
+        return sv, sev
+
     # wall seconds of each stage (the benchmark splits a case's time by them)
     stage_s = {"where": time.perf_counter() - t_start - t_signatures}
     t_stage = time.perf_counter()
@@ -690,9 +715,13 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
             # flattened case two such verifications read the baseline's RMS to the last digit)
             sv, sev, prof = s0, se0, profiles0
         else:
+            # its piles twice over (8 runs at the default 4), as the baseline's: the drop
+            # compares two realisations, and each of them read from 4 runs let a baseline 2
+            # se off open the gate and a candidate's own realisation decide the verdict
+            # (docs/gap.md section 3)
             prof = {}
             v = evaluate(m_eff, obs, settings, seed, profiles=prof)
-            sv, sev = _arr(v, keys, 0), se_of(v)
+            sv, sev = fresh_piles(m_eff, v, f"{eff.name} again")
         cand["verified"] = verified_record(
             sv, sev, np.array([cand["predicted"][k] for k in keys]), theta, prof,
             baseline_runs=sv is s0)
@@ -774,8 +803,8 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                 if a2 <= 0:
                     continue
                 prof = {}
-                v = evaluate(eff.apply(model.updated(parameters=theta2), a2), obs, settings,
-                             seed, profiles=prof)
+                m_step = eff.apply(model.updated(parameters=theta2), a2)
+                v = evaluate(m_step, obs, settings, seed, profiles=prof)
                 sv2, sev2 = _arr(v, keys, 0), se_of(v)
                 zv2 = z_of(sv2, sev2)
                 # better on the held-out observations and still re-calibrated: the
@@ -787,6 +816,10 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
             tick(f"refinement step with {eff.name}")
             if not accepted:
                 break
+            # the kept step's piles read afresh: its evaluation was chosen for its lower
+            # held-out error, which on the chaotic rows is partly its realisation's luck
+            sv2, sev2 = fresh_piles(m_step, v, f"{eff.name} refined {rounds}", keep=False,
+                                    profiles=prof)
             cand.setdefault("refined_from", []).append(a)
             cand["magnitude"] = a2
             cand["magnitude_sd"] = refit["magnitude_sd"]
