@@ -306,6 +306,31 @@ def stand_in_evaluate(angle, angle_sd, drop_ratio=lambda o: 0.8, drop_sd=0.003,
     return evaluate
 
 
+def _faster_lift(m) -> float:
+    """The stacking scene's added lift speed (m/s) of a model: the lift_speed effect's."""
+    return float(dict(m.stacking.get("added", {}) or {}).get("lift_speed", 0))
+
+
+def _curved_lift_angle(m) -> float:
+    """A stand-in angle: 40 deg + 100 deg/(m/s)^2 x (faster lift)^2, so the linear fit from
+    the signature at 0.05 m/s overshoots a lab's 44 (true: 0.2 m/s) and a refinement must
+    bring it back."""
+    return 40.0 + 100.0 * _faster_lift(m) ** 2
+
+
+def _diagnose_lift(lab_angle: float, progress=None):
+    """The lab's drop as the model makes it and its angle ``lab_angle``, diagnosed against
+    the lift_speed effect alone, on whatever ``evaluate`` the test put in place."""
+    import engine.gap.diagnose as dg
+
+    e = STUDY_MEASURED["nut-steel.restitution"]
+    obs = [Observation("drop.restitution", {"plate": "steel"}, 0.8 * e, 0.022, 20),
+           Observation("stacking.angle", {"preset": "quick"}, lab_angle, 0.535, 20)]
+    return obs, dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)),
+                            DiagnosisSettings(effects=["lift_speed"], mc_draws=20),
+                            progress=progress)
+
+
 def test_a_switch_is_verified_on_whatever_fraction_the_fit_took(monkeypatch):
     """The held-out angle shows 0.4 of the lever's signature: the fit's fraction is 0.4, and
     the verification must still simulate the lever on (it used to round 0.4 to off, which
@@ -507,14 +532,10 @@ def test_a_magnitude_fitted_at_the_top_of_its_range_is_reported_as_a_lower_limit
     import engine.gap.diagnose as dg
 
     def angle(m):
-        return 40.0 + 10.0 * float(dict(m.stacking.get("added", {}) or {}).get("lift_speed", 0))
+        return 40.0 + 10.0 * _faster_lift(m)
 
     monkeypatch.setattr(dg, "evaluate", stand_in_evaluate(angle, angle_sd=0.2))
-    e = STUDY_MEASURED["nut-steel.restitution"]
-    obs = [Observation("drop.restitution", {"plate": "steel"}, 0.8 * e, 0.022, 20),
-           Observation("stacking.angle", {"preset": "quick"}, lab_angle, 0.535, 20)]
-    report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)),
-                         DiagnosisSettings(effects=["lift_speed"], mc_draws=20))
+    obs, report = _diagnose_lift(lab_angle)
     which = report["which"]
     assert which["best"] == "lift_speed" and which["magnitude_at_bound"] is at_bound
     if at_bound:
@@ -547,16 +568,12 @@ def test_an_effect_the_fit_turned_off_is_not_simulated_again(monkeypatch):
     import engine.gap.diagnose as dg
 
     def angle(m):
-        return 40.0 + 10.0 * float(dict(m.stacking.get("added", {}) or {}).get("lift_speed", 0))
+        return 40.0 + 10.0 * _faster_lift(m)
 
     inner = stand_in_evaluate(angle, angle_sd=0.2)
     models = []
     monkeypatch.setattr(dg, "evaluate", lambda m, *a, **k: models.append(m) or inner(m, *a, **k))
-    e = STUDY_MEASURED["nut-steel.restitution"]
-    obs = [Observation("drop.restitution", {"plate": "steel"}, 0.8 * e, 0.022, 20),
-           Observation("stacking.angle", {"preset": "quick"}, 30.0, 0.535, 20)]
-    report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)),
-                         DiagnosisSettings(effects=["lift_speed"], mc_draws=20))
+    obs, report = _diagnose_lift(30.0)
     (lift,) = report["which"]["candidates"]
     assert lift["magnitude"] == 0.0 and report["which"]["best"] is None
     # 10 deg per m/s against some 0.3 deg of noise: a lift within its range would show
@@ -578,22 +595,15 @@ def test_a_refinement_retakes_no_stacking_sensitivity_to_the_parameters(monkeypa
     refinement must bring it back."""
     import engine.gap.diagnose as dg
 
-    def angle(m):
-        lift = float(dict(m.stacking.get("added", {}) or {}).get("lift_speed", 0))
-        return 40.0 + 100.0 * lift ** 2
+    angle = _curved_lift_angle
 
     inner = stand_in_evaluate(angle, angle_sd=0.2)
     calls = []
     monkeypatch.setattr(dg, "evaluate",
                         lambda m, obs, s, seed, only=None, profiles=None, noise=None:
                         calls.append(only) or inner(m, obs, s, seed, only=only, profiles=profiles))
-    e = STUDY_MEASURED["nut-steel.restitution"]
-    obs = [Observation("drop.restitution", {"plate": "steel"}, 0.8 * e, 0.022, 20),
-           Observation("stacking.angle", {"preset": "quick"}, 44.0, 0.535, 20)]
     steps = []
-    report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)),
-                         DiagnosisSettings(effects=["lift_speed"], mc_draws=20),
-                         progress=lambda what, f: steps.append(what))
+    obs, report = _diagnose_lift(44.0, progress=lambda what, f: steps.append(what))
     (lift,) = report["which"]["candidates"]
     assert lift["refined_from"], "the stand-in's curvature must call for a refinement"
     assert lift["magnitude"] == pytest.approx(0.2, abs=0.03)
@@ -617,9 +627,7 @@ def test_a_kept_refinement_steps_piles_are_read_afresh(monkeypatch):
     chaotic (0.2 deg a run)."""
     import engine.gap.diagnose as dg
 
-    def angle(m):
-        lift = float(dict(m.stacking.get("added", {}) or {}).get("lift_speed", 0))
-        return 40.0 + 100.0 * lift ** 2
+    angle = _curved_lift_angle
 
     fed: list = []
     inner = stand_in_evaluate(angle, angle_sd=0.2, chaotic=fed)
@@ -631,11 +639,7 @@ def test_a_kept_refinement_steps_piles_are_read_afresh(monkeypatch):
         return out
 
     monkeypatch.setattr(dg, "evaluate", spy)
-    e = STUDY_MEASURED["nut-steel.restitution"]
-    obs = [Observation("drop.restitution", {"plate": "steel"}, 0.8 * e, 0.022, 20),
-           Observation("stacking.angle", {"preset": "quick"}, 44.0, 0.535, 20)]
-    report = dg.diagnose(obs, BenchModel(parameters=dict(STUDY_MEASURED)),
-                         DiagnosisSettings(effects=["lift_speed"], mc_draws=20))
+    obs, report = _diagnose_lift(44.0)
     (lift,) = report["which"]["candidates"]
     assert lift["refined_from"], "the stand-in's curvature must call for a refinement"
     key = obs[1].key
