@@ -397,6 +397,17 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     def se_of(d: Mapping[str, tuple[float, float]], runs: float = 1.0) -> np.ndarray:
         return np.array([pooled(k, d[k][1], runs) for k in keys])
 
+    def both_realisations(v: Mapping[str, tuple[float, float]],
+                          more: Mapping[str, tuple[float, float]]
+                          ) -> tuple[np.ndarray, np.ndarray]:
+        """An evaluation's rows and seed errors, the rows of ``more`` (its stacking rows
+        simulated again from fresh seeds) the mean of both, with twice the runs."""
+        sv, sev = _arr(v, keys, 0), se_of(v)
+        for k, (mean, se) in more.items():
+            sv[idx[k]] = 0.5 * (sv[idx[k]] + mean)
+            sev[idx[k]] = pooled(k, math.hypot(v[k][1], se) / math.sqrt(2.0), 2.0)
+        return sv, sev
+
     # ---- 1. where: the model as given
     # the pile profiles of the stacking runs (given, re-calibrated, each verified candidate):
     # the report's overlay
@@ -451,7 +462,6 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     model0 = model.updated(parameters=theta0)
     profiles0: dict[str, dict] = {}
     verified0 = evaluate(model0, obs, settings, seed, profiles=profiles0, noise=piles)
-    s0 = _arr(verified0, keys, 0)
     tick("re-calibrated baseline")
     # the baseline's piles simulated again with fresh seeds, its stacking rows the mean of
     # both: every candidate is judged against the baseline's realisation (the gate, each
@@ -465,8 +475,6 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
                      only=stacking_names, noise=piles) if stacking_names else {}
     if again:
         tick("re-calibrated baseline, fresh piles")
-    for k, (m, _) in again.items():
-        s0[idx[k]] = 0.5 * (s0[idx[k]] + m)
 
     # ---- 2. which, its simulations: signatures at the point as given (the calibrated
     # point), each effect at its probe magnitude on the observables it reaches; the last
@@ -485,9 +493,7 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
     se_given = se_of(base)
     for j, d in enumerate(stepped):
         J_se[:, j] = np.sqrt(se_of(d) ** 2 + se_given**2) / steps_a[j]
-    se0 = se_of(verified0)
-    for k in again:  # twice the runs
-        se0[idx[k]] = pooled(k, math.hypot(verified0[k][1], again[k][1]) / math.sqrt(2), 2.0)
+    s0, se0 = both_realisations(verified0, again)
     pred0 = s_given + J @ delta0
     surrogate0 = s0 - pred0
     cov = np.linalg.inv(J[ic].T @ (w[ic, None] * J[ic]) + np.diag(ridge)) if params else \
@@ -584,21 +590,16 @@ def diagnose(observations: Sequence[Observation], model: BenchModel,
         a refinement step is kept because its evaluation read a lower held-out error, and on
         the chaotic rows that choice favours a realisation that fell near the lab by chance,
         a drop the step did not earn (the same regression to the mean as the baseline's)."""
-        sv, sev = _arr(v, keys, 0), se_of(v)
         if not stacking_names:
-            return sv, sev
+            return _arr(v, keys, 0), se_of(v)
         if profiles is not None and not keep:
             profiles.clear()
         again_v = evaluate(m, obs, settings, seeded(seed, label), only=stacking_names,
                            profiles=None if keep else profiles)
-        for k, (mean, se) in again_v.items():
-            i = idx[k]
-            if keep:
-                sv[i] = 0.5 * (sv[i] + mean)
-                sev[i] = pooled(k, math.hypot(v[k][1], se) / math.sqrt(2.0), 2.0)
-            else:
-                sv[i], sev[i] = mean, pooled(k, se)
-        return sv, sev
+        if keep:
+            return both_realisations(v, again_v)
+        fresh = {**v, **again_v}  # the fresh rows in place of the evaluation's
+        return _arr(fresh, keys, 0), se_of(fresh)
 
     # wall seconds of each stage (the benchmark splits a case's time by them)
     stage_s = {"where": time.perf_counter() - t_start - t_signatures}
